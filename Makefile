@@ -1,0 +1,32 @@
+# Everything a fresh clone needs: `make pipeline` and `make test`.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+PROFILE ?= tiny
+export MUJOCO_GL ?= egl
+
+.PHONY: pipeline test bench lint screenshot clean-venv
+
+# The venv is rebuilt when missing or when the dependency list or the pins change.
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev]"
+	touch $(STAMP)
+
+pipeline: $(STAMP)
+	$(BIN)/xskill run --profile $(PROFILE)
+	@echo "results: runs/$(PROFILE) (also runs/latest)"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/python bench/run_all.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check xskill tests bench
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,194 @@
+"""The `xskill` command: one command per stage (from stages.yaml), plus run, status and runs."""
+
+from __future__ import annotations
+
+import inspect
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from xskill.config import DEFAULT_PROFILE, ProfileError, load_profile
+from xskill.engine.pipeline import Pipeline, StageFailed
+from xskill.engine.runs import (
+    PROFILE_FILE,
+    RunError,
+    default_runs_root,
+    list_runs,
+    mark_latest,
+    read_lock,
+    resolve_run,
+    run_lock,
+    save_profile,
+)
+from xskill.engine.stages import StageSpec, StagesError, load_stages
+from xskill.io.teleop_log import TeleopLogError
+
+console = Console(stderr=True)
+app = typer.Typer(
+    help="XSkill: discover skills shared by robot and human videos, then make a robot follow a human prompt video.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+ProfileOpt = Annotated[
+    str | None,
+    typer.Option("--profile", "-p", help=f"profile name in pipeline/ or a YAML path [default: the run's own profile, else '{DEFAULT_PROFILE}']"),
+]
+RunOpt = Annotated[str | None, typer.Option("--run", "-r", help="run name under runs/, or 'latest' [default: the profile's name]")]
+SetOpt = Annotated[list[str] | None, typer.Option("--set", "-s", help="override a profile key: --set skill.prototypes=32 (repeatable)")]
+ForceOpt = Annotated[bool, typer.Option("--force", help="rerun even when up to date")]
+VerboseOpt = Annotated[bool, typer.Option("--verbose", "-v", help="more detail")]
+RunsDirOpt = Annotated[Path | None, typer.Option("--runs-dir", help="where runs live [default: $XSKILL_RUNS or ./runs]")]
+WaitOpt = Annotated[bool, typer.Option("--wait", help="wait for another process using this run instead of refusing")]
+
+
+def open_pipeline(profile: str | None, run: str | None, sets: list[str] | None, verbose: bool, runs_dir: Path | None) -> Pipeline:
+    """The profile comes from --profile, else from the run folder (its last run), else the default."""
+    root = runs_dir or default_runs_root()
+    sets = list(sets or [])
+    if profile is None and run is not None:
+        run_dir = resolve_run(root, run, DEFAULT_PROFILE)
+        saved = run_dir / PROFILE_FILE
+        loaded = load_profile(saved if saved.exists() else DEFAULT_PROFILE, sets)
+    else:
+        loaded = load_profile(profile or DEFAULT_PROFILE, sets)
+        run_dir = resolve_run(root, run, loaded.name)
+    return Pipeline(run_dir, loaded, console=console, verbose=verbose)
+
+
+def execute(pipeline: Pipeline, wait: bool, **kwargs) -> None:
+    with run_lock(pipeline.run_dir, wait=wait):
+        save_profile(pipeline.run_dir, pipeline.profile)
+        mark_latest(pipeline.run_dir.parent, pipeline.run_dir)
+        pipeline.run(**kwargs)
+
+
+def guarded(fn):
+    """Known failures print one clear message and exit 1; bugs keep their traceback."""
+
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except (ProfileError, RunError, StageFailed, StagesError, TeleopLogError, FileNotFoundError) as exc:
+            console.print(f"[bold red]error:[/] {exc}")
+            raise typer.Exit(1) from None
+        except KeyboardInterrupt:
+            console.print("[yellow]interrupted: committed outputs are intact; rerun to continue[/]")
+            raise typer.Exit(130) from None
+
+    wrapper.__signature__ = inspect.signature(fn, eval_str=True)
+    wrapper.__doc__ = fn.__doc__
+    wrapper.__name__ = fn.__name__
+    return wrapper
+
+
+@app.command("run")
+@guarded
+def run_command(
+    until: Annotated[str | None, typer.Option(help="stop after this stage")] = None,
+    only: Annotated[str | None, typer.Option(help="run just this stage")] = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="say what would run and why, run nothing")] = False,
+    profile: ProfileOpt = None,
+    run: RunOpt = None,
+    set: SetOpt = None,
+    force: ForceOpt = False,
+    verbose: VerboseOpt = False,
+    runs_dir: RunsDirOpt = None,
+    wait: WaitOpt = False,
+):
+    """Run the pipeline in order, skipping every stage that is up to date."""
+    pipeline = open_pipeline(profile, run, set, verbose, runs_dir)
+    if dry_run:
+        pipeline.run(until=until, only=only, force=force, dry_run=True)
+        return
+    execute(pipeline, wait, until=until, only=only, force=force)
+    console.print(f"[bold]results:[/] {pipeline.run_dir}")
+
+
+@app.command("status")
+@guarded
+def status_command(
+    profile: ProfileOpt = None,
+    run: Annotated[str | None, typer.Option("--run", "-r", help="run name or 'latest'")] = "latest",
+    set: SetOpt = None,
+    verbose: VerboseOpt = False,
+    runs_dir: RunsDirOpt = None,
+):
+    """Per stage: up to date, stale and exactly why, or never run."""
+    pipeline = open_pipeline(profile, run, set, verbose, runs_dir)
+    table = Table(title=f"{pipeline.run_dir} (profile {pipeline.profile.name})")
+    for col in ("stage", "status", "why"):
+        table.add_column(col)
+    colours = {"up to date": "green", "stale": "yellow", "never run": "red", "disabled": "dim"}
+    for state in pipeline.status():
+        table.add_row(state.name, f"[{colours[state.status]}]{state.status}[/]", "\n".join(state.reasons))
+    Console().print(table)
+
+
+@app.command("runs")
+@guarded
+def runs_command(runs_dir: RunsDirOpt = None):
+    """List the runs, newest last."""
+    root = runs_dir or default_runs_root()
+    table = Table(title=str(root))
+    for col in ("run", "stages done", "last stage", "finished"):
+        table.add_column(col)
+    for run_dir in list_runs(root):
+        stages = read_lock(run_dir)["stages"]
+        last = max(stages.items(), key=lambda kv: kv[1]["started"], default=(None, {}))
+        table.add_row(run_dir.name, str(len(stages)), last[0] or "-", last[1].get("started", "-"))
+    Console().print(table)
+
+
+def _stage_command(spec: StageSpec):
+    """A command that runs one stage; its own options set profile keys (same validation as --set)."""
+
+    def command(**kwargs):
+        overrides = list(kwargs.pop("set") or [])
+        for option in spec.options:
+            value = kwargs.pop(option.name.replace("-", "_"))
+            if value in (None, False, []):
+                continue
+            overrides.append(f"{option.param}={json.dumps([str(Path(v).resolve()) for v in value] if option.kind == 'paths' else value)}")
+        wait = kwargs.pop("wait")
+        pipeline = open_pipeline(kwargs["profile"], kwargs["run"], overrides, kwargs["verbose"], kwargs["runs_dir"])
+        execute(pipeline, wait, only=spec.name, force=kwargs["force"])
+        console.print(f"[bold]results:[/] {pipeline.run_dir / spec.name}")
+
+    params = []
+    for option in spec.options:
+        kind = {"paths": list[Path] | None, "text": str | None, "flag": bool}[option.kind]
+        default = False if option.kind == "flag" else None
+        params.append(
+            inspect.Parameter(
+                option.name.replace("-", "_"),
+                inspect.Parameter.KEYWORD_ONLY,
+                default=default,
+                annotation=Annotated[kind, typer.Option(f"--{option.name}", help=option.help)],
+            )
+        )
+    common = inspect.signature(run_command, eval_str=True).parameters
+    for name in ("profile", "run", "set", "force", "verbose", "runs_dir", "wait"):
+        params.append(common[name].replace(kind=inspect.Parameter.KEYWORD_ONLY))
+    command.__signature__ = inspect.Signature(params)
+    command.__name__ = spec.name.replace("-", "_")
+    command.__doc__ = f"{spec.help}\n\nRuns only this stage (upstream outputs must exist)."
+    return guarded(command)
+
+
+for _spec in load_stages().values():
+    app.command(_spec.name)(_stage_command(_spec))
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,291 @@
+"""Profiles: every parameter of every stage, validated on load.
+
+A profile is a YAML file in `pipeline/` (or any path). It may start with `extends: <profile>` to
+inherit another profile and override a few keys. Unknown keys and wrong types are errors that name
+the file, the dotted key, the closest valid key and the expected type; `--set key=value` goes
+through exactly the same validation.
+"""
+
+from __future__ import annotations
+
+import difflib
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+PROFILE_DIR = REPO_ROOT / "pipeline"
+DEFAULT_PROFILE = "tiny"
+
+TaskName = Literal[
+    "microwave", "kettle", "light_switch", "slide_cabinet", "hinge_cabinet", "bottom_burner", "top_burner"
+]
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class EngineParams(Section):
+    workers: int = Field(2, ge=1, description="processes for per-episode work")
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+
+
+class CameraParams(Section):
+    distance: float = 2.2
+    azimuth: float = 70.0
+    elevation: float = -35.0
+    lookat: tuple[float, float, float] = (-0.2, 0.5, 2.0)
+
+
+class SimParams(Section):
+    render_size: int = Field(128, ge=16, description="square offscreen render in pixels (paper: 384)")
+    max_steps: int = Field(280, ge=1, description="control steps per episode at 12.5 Hz")
+    init_noise: float = Field(0.01, ge=0.0, description="std of the joint noise added at reset")
+    camera: CameraParams = CameraParams()
+
+
+class CollectParams(Section):
+    enabled: bool = True
+    train_episodes: int = Field(12, ge=1)
+    prompt_episodes: int = Field(2, ge=0, description="prompt demos per held-out order")
+    tasks_per_episode: int = Field(4, ge=1, le=7)
+    held_out_orders: list[list[TaskName]] = [["microwave", "kettle", "light_switch", "slide_cabinet"]]
+    max_attempts_per_episode: int = Field(5, ge=1, description="retries before an episode slot is given up")
+    stuck_steps: int = Field(40, ge=5, description="abort an attempt after this many steps without progress")
+    speed_variation: float = Field(0.2, ge=0.0, lt=1.0, description="operator speed +- this fraction")
+    jpeg_quality: int = Field(90, ge=10, le=100)
+
+
+class TopicMap(Section):
+    """Topic names in a teleop log; a lab whose rig names them differently overrides them here."""
+
+    image: str = "/camera/front/image"
+    joint_state: str = "/robot/joint_state"
+    action: str = "/robot/action"
+    events: str = "/task/events"
+    sim_state: str = "/sim/state"
+
+
+class IngestParams(Section):
+    teleop: list[str] = Field([], description="extra .mcap files or folders")
+    videos: list[str] = Field([], description="extra video files or folders")
+    video_embodiment: str = "human"
+    render_sphere: bool = Field(True, description="re-render sim logs as the sphere agent (human side)")
+    max_resolution: int | None = Field(None, ge=16, description="cap on the stored image side")
+    skip_bad: bool = False
+    topics: TopicMap = TopicMap()
+
+
+class AugmentParams(Section):
+    fps: float | None = Field(None, gt=0, description="training frame rate (None: the source rate)")
+    size: int = Field(124, ge=16, description="stored training frame side before the random crop")
+    crop: int = Field(112, ge=16, description="random crop side seen by the encoder")
+    jitter: tuple[float, float, float, float] = (0.4, 0.4, 0.1, 0.1)
+    jitter_p: float = Field(0.8, ge=0, le=1)
+    grayscale_p: float = Field(0.2, ge=0, le=1)
+    blur_kernel: int = Field(11, ge=1)
+    blur_sigma: tuple[float, float] = (1.0, 2.0)
+    blur_p: float = Field(0.2, ge=0, le=1)
+    preview_clips: int = Field(6, ge=1)
+
+
+class SkillParams(Section):
+    """Skill discovery (paper Table 4; the authors' code where it differs, see README)."""
+
+    frames_per_video: int = Field(100, ge=2, description="frames sampled (sorted) per video per iteration")
+    clip_len: int = Field(8, ge=2)
+    clip_frames: Literal["all", "first_last"] = Field(
+        "first_last", description="which frames of a clip reach the transformer"
+    )
+    width: int = Field(256, ge=8, description="frame feature width = transformer width = z size")
+    layers: int = Field(8, ge=1)
+    heads: int = Field(4, ge=1)
+    ff: int = Field(512, ge=8)
+    prototypes: int = Field(128, ge=2, description="K")
+    freeze_prototypes_iters: int = Field(3, ge=0)
+    sinkhorn_iters: int = Field(3, ge=1)
+    sinkhorn_eps: float = Field(0.03, gt=0)
+    temperature: float = Field(0.1, gt=0)
+    swav_coef: float = 0.5
+    tcn_coef: float = 1.0
+    tcn_pos_window: int = Field(4, ge=1)
+    tcn_neg_window: int = Field(12, ge=1)
+    tcn_negatives: int = Field(16, ge=1)
+    tcn_temperature: float = Field(0.1, gt=0)
+    batch_videos: int = Field(16, ge=1, description="videos per optimisation batch (one embodiment)")
+    iterations: int = Field(100, ge=1, description="passes over the videos (the paper's epochs)")
+    lr: float = Field(1e-4, gt=0)
+    checkpoint_every: int = Field(50, ge=1, description="optimizer steps between checkpoints")
+    embed_batch: int = Field(128, ge=1, description="clips per forward pass when embedding")
+
+
+class SatParams(Section):
+    """Skill Alignment Transformer."""
+
+    tokens: int = Field(100, ge=1, description="N_SAT skill tokens per demonstration")
+    layers: int = Field(16, ge=1)
+    heads: int = Field(4, ge=1)
+    ff: int = Field(512, ge=8)
+    epochs: int = Field(50, ge=1)
+    batch: int = Field(64, ge=1)
+    lr: float = Field(1e-4, gt=0)
+    holdout_fraction: float = Field(0.1, ge=0, lt=1)
+    checkpoint_every: int = Field(200, ge=1)
+
+
+class PolicyParams(Section):
+    """Skill-conditioned diffusion policy."""
+
+    obs: Literal["state", "image+proprio"] = "state"
+    image_feature: int = Field(64, ge=1, description="ResNet18 output per image")
+    obs_horizon: int = Field(2, ge=1)
+    pred_horizon: int = Field(16, ge=1)
+    action_horizon: int = Field(8, ge=1)
+    down_dims: tuple[int, ...] = (256, 512, 1024)
+    kernel: int = Field(5, ge=1)
+    groups: int = Field(8, ge=1)
+    train_timesteps: int = Field(100, ge=1, description="DDPM steps in training")
+    inference_steps: int = Field(10, ge=1, description="DDIM steps per action chunk")
+    ema_power: float = 0.75
+    lr: float = Field(1e-4, gt=0)
+    weight_decay: float = 1e-6
+    warmup_steps: int = Field(500, ge=0)
+    batch: int = Field(128, ge=1)
+    epochs: int = Field(100, ge=1)
+    checkpoint_every: int = Field(500, ge=1)
+
+
+class EvalParams(Section):
+    rollouts: int = Field(50, ge=1, description="rollouts per prompt and condition")
+    max_steps: int = Field(280, ge=1)
+    obs_noise: float = Field(0.01, ge=0)
+    speeds: list[float] = [1.0, 1.5]
+
+
+class Profile(Section):
+    name: str = "unnamed"
+    seed: int = 0
+    engine: EngineParams = EngineParams()
+    sim: SimParams = SimParams()
+    collect: CollectParams = CollectParams()
+    ingest: IngestParams = IngestParams()
+    augment: AugmentParams = AugmentParams()
+    skill: SkillParams = SkillParams()
+    sat: SatParams = SatParams()
+    policy: PolicyParams = PolicyParams()
+    eval: EvalParams = EvalParams()
+
+    def get(self, dotted: str) -> Any:
+        value: Any = self
+        for part in dotted.split("."):
+            value = getattr(value, part)
+        return value
+
+
+class ProfileError(ValueError):
+    pass
+
+
+def valid_keys(model: type[BaseModel] = Profile, prefix: str = "") -> list[str]:
+    keys = []
+    for name, field in model.model_fields.items():
+        dotted = f"{prefix}{name}"
+        keys.append(dotted)
+        ann = field.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            keys += valid_keys(ann, dotted + ".")
+    return keys
+
+
+def _closest(key: str) -> str:
+    match = difflib.get_close_matches(key, valid_keys(), n=1, cutoff=0.5)
+    return f" (did you mean '{match[0]}'?)" if match else ""
+
+
+def _format_errors(source: str, exc: ValidationError) -> str:
+    lines = []
+    for err in exc.errors():
+        key = ".".join(str(p) for p in err["loc"])
+        if err["type"] == "extra_forbidden":
+            lines.append(f"{source}: unknown key '{key}'{_closest(key)}")
+        else:
+            lines.append(f"{source}: '{key}': {err['msg']} (got {err.get('input')!r})")
+    return "\n".join(lines)
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def resolve_profile_path(name_or_path: str | Path) -> Path:
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        if not path.is_file():
+            raise ProfileError(f"profile file not found: {path}")
+        return path
+    candidate = PROFILE_DIR / f"{name_or_path}.yaml"
+    if not candidate.is_file():
+        names = sorted(p.stem for p in PROFILE_DIR.glob("*.yaml"))
+        raise ProfileError(f"unknown profile '{name_or_path}'; available: {', '.join(names)}")
+    return candidate
+
+
+def _read_raw(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+    if path.resolve() in seen:
+        raise ProfileError(f"{path}: 'extends' forms a cycle")
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ProfileError(f"{path}: not valid YAML ({exc})") from exc
+    if not isinstance(raw, dict):
+        raise ProfileError(f"{path}: a profile must be a mapping of keys, got {type(raw).__name__}")
+    parent = raw.pop("extends", None)
+    if parent is not None:
+        base = _read_raw(resolve_profile_path(parent), seen + (path.resolve(),))
+        raw = _deep_merge(base, raw)
+    return raw
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    if "=" not in text:
+        raise ProfileError(f"--set '{text}': expected key=value")
+    key, value = text.split("=", 1)
+    return key.strip(), yaml.safe_load(value)
+
+
+def apply_override(raw: dict, key: str, value: Any) -> dict:
+    if key not in valid_keys():
+        raise ProfileError(f"--set: unknown key '{key}'{_closest(key)}")
+    out = _deep_merge(raw, {})
+    node = out
+    parts = key.split(".")
+    for part in parts[:-1]:
+        node[part] = dict(node.get(part) or {})
+        node = node[part]
+    node[parts[-1]] = value
+    return out
+
+
+def load_profile(name_or_path: str | Path = DEFAULT_PROFILE, overrides: list[str] = ()) -> Profile:
+    path = resolve_profile_path(name_or_path)
+    raw = _read_raw(path)
+    raw.setdefault("name", path.stem)
+    source = str(path)
+    for text in overrides:
+        key, value = parse_override(text)
+        raw = apply_override(raw, key, value)
+        source = f"{path} with --set"
+    return validate(raw, source)
+
+
+def validate(raw: dict, source: str) -> Profile:
+    try:
+        return Profile.model_validate(raw)
+    except ValidationError as exc:
+        raise ProfileError(_format_errors(source, exc)) from None

@@ -1,0 +1,28 @@
+"""Training curves: one row per logged step, written to Parquet so any tool can plot them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+
+class CurveLog:
+    """Accumulates {step, metric...} rows; restored from a checkpoint on resume so curves continue."""
+
+    def __init__(self, rows: list[dict[str, float]] | None = None):
+        self.rows: list[dict[str, float]] = list(rows or [])
+
+    def add(self, step: int, **metrics: float) -> None:
+        self.rows.append({"step": int(step), **{k: float(v) for k, v in metrics.items()}})
+
+    def state(self) -> list[dict[str, float]]:
+        return list(self.rows)
+
+    def write(self, path: Path) -> None:
+        keys: list[str] = []
+        for row in self.rows:
+            keys += [k for k in row if k not in keys]
+        table = pa.table({k: [row.get(k) for row in self.rows] for k in keys}) if keys else pa.table({})
+        pq.write_table(table, Path(path))

@@ -28,7 +28,7 @@ from xskill.engine.runs import (
 from xskill.engine.stages import StageSpec, StagesError, load_stages
 from xskill.io.teleop_log import TeleopLogError
 
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # long paths stay whole and greppable
 app = typer.Typer(
     help="XSkill: discover skills shared by robot and human videos, then make a robot follow a human prompt video.",
     no_args_is_help=True,

@@ -125,16 +125,17 @@ class TeleopLogWriter:
     def add_step(
         self,
         t_ns: int,
-        image: bytes,
+        image: bytes | None,
         qpos: np.ndarray,
         qvel: np.ndarray,
         action: np.ndarray,
         sim_state: np.ndarray | None = None,
         image_format: str = "jpeg",
     ) -> None:
-        img = CompressedImage(data=image, format=image_format, frame_id="front")
-        img.timestamp.FromNanoseconds(t_ns)
-        self._add("image", t_ns, img.SerializeToString())
+        if image is not None:  # a camera may drop a frame; the reader aligns by time
+            img = CompressedImage(data=image, format=image_format, frame_id="front")
+            img.timestamp.FromNanoseconds(t_ns)
+            self._add("image", t_ns, img.SerializeToString())
         joints = JointStates()
         joints.timestamp.FromNanoseconds(t_ns)
         for name, p, v in zip(self.joint_names, qpos, qvel, strict=True):

@@ -1,0 +1,145 @@
+"""The stage engine on a toy package of two stages: a -> b."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+from rich.console import Console
+
+from xskill.config import load_profile
+from xskill.engine.pipeline import Pipeline
+from xskill.engine.runs import RunError, read_lock, run_lock
+from xskill.engine.stages import load_stages
+
+STAGE_A = '''
+import json, os, time
+from toy import lib
+
+def run(ctx):
+    (ctx.out / "a.txt").write_text(json.dumps({"size": ctx.profile.sim.render_size, "v": lib.VERSION}))
+    if os.environ.get("TOY_SLOW"):
+        (ctx.out / "partial.txt").write_text("half")
+        (ctx.run_dir / "started").write_text("x")
+        time.sleep(60)
+    return {"items": 1}
+'''
+STAGE_B = '''
+def run(ctx):
+    text = (ctx.upstream("a") / "a.txt").read_text()
+    (ctx.out / "b.txt").write_text(text + "|" + str(ctx.profile.augment.size))
+    return {}
+'''
+STAGES = '''
+stages:
+  a:
+    module: toy.stage_a
+    params: [sim.render_size]
+    outs: [a.txt]
+  b:
+    module: toy.stage_b
+    deps: [a]
+    params: [augment.size]
+    outs: [b.txt]
+'''
+
+
+@pytest.fixture
+def toy(tmp_path, monkeypatch):
+    pkg = tmp_path / "src" / "toy"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "lib.py").write_text("VERSION = 1\n")
+    (pkg / "stage_a.py").write_text(STAGE_A)
+    (pkg / "stage_b.py").write_text(STAGE_B)
+    (tmp_path / "stages.yaml").write_text(STAGES)
+    monkeypatch.syspath_prepend(str(tmp_path / "src"))
+    for name in [m for m in sys.modules if m == "toy" or m.startswith("toy.")]:
+        monkeypatch.delitem(sys.modules, name)  # each test has its own toy package
+    return tmp_path
+
+
+def pipeline(toy, *overrides):
+    profile = load_profile("tiny", list(overrides))
+    return Pipeline(toy / "runs" / "r", profile, console=Console(quiet=True), stages=load_stages(toy / "stages.yaml"))
+
+
+def statuses(p):
+    return {s.name: (s.status, s.reasons) for s in p.status()}
+
+
+def test_second_run_skips_and_params_rerun_downstream(toy):
+    pipeline(toy).run()
+    lock = read_lock(toy / "runs" / "r")
+    assert set(lock["stages"]) == {"a", "b"} and lock["stages"]["a"]["counts"] == {"items": 1}
+    assert statuses(pipeline(toy)) == {"a": ("up to date", []), "b": ("up to date", [])}
+
+    # an unrelated param changes nothing
+    assert statuses(pipeline(toy, "seed=3")) == {"a": ("up to date", []), "b": ("up to date", [])}
+    # b's own param: only b is stale
+    s = statuses(pipeline(toy, "augment.size=99"))
+    assert s["a"][0] == "up to date" and s["b"] == ("stale", ["param augment.size: 124 -> 99"])
+    # a's param: a and, through it, b
+    s = statuses(pipeline(toy, "sim.render_size=64"))
+    assert s["a"] == ("stale", ["param sim.render_size: 128 -> 64"])
+    assert s["b"] == ("stale", ["upstream 'a' changed"])
+    p = pipeline(toy, "sim.render_size=64")
+    p.run()
+    assert json.loads((toy / "runs/r/a/a.txt").read_text())["size"] == 64
+    assert (toy / "runs/r/b/b.txt").read_text().endswith("|124")
+
+
+def test_code_change_reruns(toy):
+    pipeline(toy).run()
+    (toy / "src/toy/lib.py").write_text("VERSION = 2\n")  # a module stage_a imports
+    s = statuses(pipeline(toy))
+    assert s["a"] == ("stale", ["code changed"]) and s["b"] == ("stale", ["upstream 'a' changed"])
+
+
+def test_missing_output_is_stale_and_never_run(toy):
+    assert statuses(pipeline(toy))["a"] == ("never run", [])
+    pipeline(toy).run()
+    (toy / "runs/r/b/b.txt").unlink()
+    assert statuses(pipeline(toy))["b"] == ("stale", ["output b/b.txt is missing"])
+
+
+def test_sigkill_mid_stage_leaves_last_good_output(toy):
+    pipeline(toy).run()
+    before = (toy / "runs/r/a/a.txt").read_text()
+    lock_before = (toy / "runs/r/xskill.lock.json").read_text()
+    script = textwrap.dedent(f"""
+        import sys; sys.path.insert(0, {str(toy / 'src')!r})
+        from rich.console import Console
+        from xskill.config import load_profile
+        from xskill.engine.pipeline import Pipeline
+        from xskill.engine.stages import load_stages
+        from pathlib import Path
+        p = Pipeline(Path({str(toy / 'runs/r')!r}), load_profile("tiny", ["sim.render_size=32"]),
+                     console=Console(quiet=True), stages=load_stages(Path({str(toy / 'stages.yaml')!r})))
+        p.run()
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], env={**os.environ, "TOY_SLOW": "1"})
+    deadline = time.time() + 60
+    while not (toy / "runs/r/started").exists():
+        assert time.time() < deadline and proc.poll() is None
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert (toy / "runs/r/a/a.txt").read_text() == before  # last good output still there
+    assert not (toy / "runs/r/a/partial.txt").exists()  # nothing half-written visible
+    assert (toy / "runs/r/xskill.lock.json").read_text() == lock_before
+    p = pipeline(toy, "sim.render_size=32")
+    p.run()
+    assert json.loads((toy / "runs/r/a/a.txt").read_text())["size"] == 32
+    assert not (toy / "runs/r/.tmp").exists() or not any((toy / "runs/r/.tmp").iterdir())
+
+
+def test_second_process_on_the_same_run_is_refused(tmp_path):
+    with run_lock(tmp_path / "run"):
+        with pytest.raises(RunError, match="another xskill process"):
+            with run_lock(tmp_path / "run"):
+                pass

@@ -1,0 +1,104 @@
+"""ingest and augment through the CLI on logs and videos the tests write themselves."""
+
+import time
+
+import cv2
+
+import numpy as np
+import torch
+from conftest import TEST_PROFILES, write_log
+from typer.testing import CliRunner
+
+from xskill.cli import app
+from xskill.config import load_profile
+from xskill.data.augment import ClipAugmenter
+from xskill.io.episode_store import EpisodeStore
+from xskill.io.tables import read_episodes
+from xskill.stages.augment import resample_indices
+
+PROFILE = str(TEST_PROFILES / "io.yaml")
+runner = CliRunner()
+
+
+def xskill(*args):
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+def test_ingest_augment_end_to_end(data_dir, tmp_path):
+    runs = str(tmp_path / "runs")
+    common = ["--profile", PROFILE, "--runs-dir", runs, "--run", "e2e", "--set"]
+    sources = [f"ingest.teleop=[{data_dir / 'logs'}]", "--set", f"ingest.videos=[{data_dir / 'videos'}]"]
+    result = xskill("run", *common, *sources)
+    assert result.exit_code == 0, result.output
+    run = tmp_path / "runs" / "e2e"
+    robot = EpisodeStore.open(run / "ingest/robot.zarr")
+    human = EpisodeStore.open(run / "ingest/human.zarr")
+    assert robot.lengths == [30, 35, 40] and human.lengths == [24, 28]
+    assert robot.get_episode(0, ["image"])["image"].shape == (30, 64, 64, 3)
+    table = read_episodes(run / "ingest/episodes.parquet")
+    assert [r.embodiment for r in table] == ["robot"] * 3 + ["human"] * 2
+    assert table[0].tasks == ["kettle"] and table[0].task_ends == [15] and len(table[0].source_sha256) == 64
+    assert table[3].tasks == ["kettle"] and table[3].task_ends == [10]
+    aug = EpisodeStore.open(run / "augment/robot.zarr")
+    assert aug.lengths == robot.lengths and aug.get_episode(0)["image"].shape[1:] == (40, 40, 3)
+    assert (run / "augment/preview.png").stat().st_size > 0
+
+    started = time.time()
+    again = xskill("run", *common, *sources)
+    assert again.exit_code == 0 and again.output.count("skipped, up to date") == 2
+    assert time.time() - started < 10
+
+    status = xskill("status", *common, *sources, "--set", "augment.size=48")
+    assert "augment" in status.output and "augment.size: 40 -> 48" in status.output
+    assert status.output.count("up to date") == 1  # ingest
+
+
+def test_bad_inputs_fail_cleanly_or_are_skipped(data_dir, tmp_path):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "text.mcap").write_text("not mcap")
+    write_log(bad / "undecodable.mcap", steps=10, corrupt_image_at=4)
+    truncated = write_log(bad / "truncated.mcap", steps=30)
+    truncated.write_bytes(truncated.read_bytes()[:1500])
+    (bad / "broken.mp4").write_bytes(b"\x00" * 100)
+    empty = cv2.VideoWriter(str(bad / "empty.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10, (64, 64))
+    empty.release()  # a container with no frames
+    args = ["ingest", "--profile", PROFILE, "--runs-dir", str(tmp_path / "runs"), "--run", "bad",
+            "--teleop", str(data_dir / "logs"), "--teleop", str(bad), "--videos", str(bad), "--videos", str(data_dir / "videos")]
+    result = xskill(*args)
+    assert result.exit_code == 1
+    for name, why in [("text.mcap", "not a readable MCAP file"), ("undecodable.mcap", "step 4"),
+                      ("truncated.mcap", ""), ("broken.mp4", "OpenCV cannot open"), ("empty.mp4", "")]:
+        assert name in result.output and why in result.output, (name, result.output)
+    assert not (tmp_path / "runs/bad/ingest").exists()  # nothing half-written committed
+
+    result = xskill(*args, "--skip-bad")
+    assert result.exit_code == 0, result.output
+    report = (tmp_path / "runs/bad/ingest/report.md").read_text()
+    assert "Rejected files: 5" in report and "undecodable.mcap" in report
+    assert EpisodeStore.open(tmp_path / "runs/bad/ingest/robot.zarr").n_episodes == 3  # good logs kept
+    assert EpisodeStore.open(tmp_path / "runs/bad/ingest/human.zarr").n_episodes == 2
+
+
+def test_profile_typo_exits_nonzero(tmp_path):
+    result = xskill("run", "--profile", PROFILE, "--runs-dir", str(tmp_path), "--set", "augment.sizee=3")
+    assert result.exit_code == 1 and "did you mean 'augment.size'" in result.output
+
+
+def test_augmentation_is_consistent_within_a_clip_and_differs_across_clips():
+    torch.manual_seed(0)
+    params = load_profile("tiny", ["augment.size=40", "augment.crop=32", "augment.blur_kernel=5", "augment.grayscale_p=0.5"]).augment
+    frame = np.random.default_rng(0).integers(0, 255, (40, 40, 3), dtype=np.uint8)
+    clips = torch.from_numpy(np.broadcast_to(frame, (16, 4, 40, 40, 3)).copy())
+    out = ClipAugmenter(params)(clips)
+    assert out.shape == (16, 4, 3, 32, 32)
+    for clip in out:  # identical input frames stay identical within a clip
+        assert torch.allclose(clip, clip[0].expand_as(clip), atol=1e-5)
+    assert not torch.allclose(out[0], out[1])  # independent draws across clips
+
+
+def test_resample_indices():
+    stamps = np.arange(30) / 30.0
+    idx = resample_indices(stamps, 10.0)
+    np.testing.assert_array_equal(idx, np.arange(0, 30, 3))
+    np.testing.assert_array_equal(resample_indices(stamps, None), np.arange(30))

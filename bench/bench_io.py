@@ -1,0 +1,141 @@
+"""Ingest and data-path throughput, each measured side by side with its bare baseline in one run.
+
+    python bench/bench_io.py [--episodes 8] [--steps 200] [--size 128]
+
+- MCAP ingest (the ingest stage, one process) vs reading the same messages + decoding the JPEGs.
+- Video ingest vs a bare cv2.VideoCapture decode of the same files.
+- Batched augmentation (frames/s) and random window reads from the episode store (windows/s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from mcap.reader import make_reader
+from rich.console import Console
+
+from xskill.config import load_profile
+from xskill.data.augment import ClipAugmenter
+from xskill.engine.executor import LocalExecutor
+from xskill.engine.pipeline import Pipeline
+from xskill.io.episode_store import EpisodeStore
+from xskill.io.teleop_log import TeleopLogWriter
+from xskill.io.video import write_video
+
+
+def textured_frames(steps: int, size: int, seed: int) -> np.ndarray:
+    """Frames with the statistics of a rendered scene: smooth shading, edges, a moving object."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:size, 0:size]
+    base = np.stack([(xx * 255 / size), (yy * 255 / size), np.full_like(xx, 90.0)], -1)
+    base += rng.normal(0, 6, base.shape)
+    frames = np.repeat(base[None], steps, 0)
+    for t in range(steps):
+        cx = int(size * (0.2 + 0.6 * t / steps))
+        frames[t, size // 3 : size // 3 + size // 6, cx : cx + size // 8] = (220, 40, 40)
+    return np.clip(frames, 0, 255).astype(np.uint8)
+
+
+def write_logs(folder: Path, episodes: int, steps: int, size: int) -> list[Path]:
+    paths = []
+    for e in range(episodes):
+        frames = textured_frames(steps, size, e)
+        path = folder / f"ep{e:03d}.mcap"
+        writer = TeleopLogWriter(path, {"episode_id": path.stem, "fps": 12.5}, [f"j{i}" for i in range(9)])
+        for k, frame in enumerate(frames):
+            jpeg = cv2.imencode(".jpg", cv2.cvtColor(frame, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
+            q = np.full(9, 0.01 * k)
+            writer.add_step(k * 80_000_000, jpeg, q, q, q, sim_state=np.zeros(59))
+        writer.close()
+        paths.append(path)
+    return paths
+
+
+def timed(fn) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def bare_mcap(paths: list[Path]) -> None:
+    for path in paths:
+        with open(path, "rb") as f:
+            for _, _, message in make_reader(f).iter_messages(topics=["/camera/front/image"]):
+                img = CompressedImage.FromString(message.data)
+                cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR)
+
+
+def bare_video(paths: list[Path]) -> None:
+    for path in paths:
+        cap = cv2.VideoCapture(str(path))
+        while cap.read()[0]:
+            pass
+        cap.release()
+
+
+def run_ingest(root: Path, logs: list[Path], videos: list[Path]) -> float:
+    profile = load_profile("tiny", ["collect.enabled=false", "engine.workers=1", "ingest.render_sphere=false",
+                                    f"ingest.teleop={[str(p) for p in logs]}", f"ingest.videos={[str(p) for p in videos]}"])
+    shutil.rmtree(root, ignore_errors=True)
+    pipeline = Pipeline(root, profile, console=Console(quiet=True), executor=LocalExecutor(1, show_progress=False))
+    return timed(lambda: pipeline.run(only="ingest"))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--episodes", type=int, default=8)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--size", type=int, default=128)
+    args = parser.parse_args()
+    torch.set_num_threads(2)
+    work = Path(tempfile.mkdtemp(prefix="xskill-bench-"))
+    try:
+        logs = write_logs(work, args.episodes, args.steps, args.size)
+        frames = args.episodes * args.steps
+        videos = []
+        for e in range(args.episodes):
+            videos.append(work / f"clip{e:03d}.mp4")
+            write_video(videos[-1], textured_frames(args.steps, args.size, 100 + e), 12.5)
+
+        bare = timed(lambda: bare_mcap(logs))
+        ingest = run_ingest(work / "run-mcap", logs, [])
+        print(f"MCAP ingest: {frames / ingest:.0f} frames/s vs bare read+JPEG decode {frames / bare:.0f} frames/s "
+              f"-> ratio {bare / ingest:.2f} (target >= 0.7)")
+        bare = timed(lambda: bare_video(videos))
+        ingest = run_ingest(work / "run-video", [], videos)
+        print(f"video ingest: {frames / ingest:.0f} frames/s vs bare cv2.VideoCapture {frames / bare:.0f} frames/s "
+              f"-> ratio {bare / ingest:.2f} (target >= 0.7)")
+
+        params = load_profile("tiny").augment
+        augment = ClipAugmenter(params)
+        clips = torch.from_numpy(np.stack([textured_frames(8, params.size, s) for s in range(64)]))
+        augment(clips[:2])
+        seconds = min(timed(lambda: augment(clips)) for _ in range(3))
+        print(f"batched augmentation: {clips.shape[0] * clips.shape[1] / seconds:.0f} frames/s "
+              f"(64 clips x 8 frames, {params.size} px -> crop {params.crop})")
+
+        store = EpisodeStore.open(work / "run-mcap" / "ingest" / "robot.zarr")
+        rng = np.random.default_rng(0)
+        n = 300
+
+        def windows():
+            for _ in range(n):
+                e = int(rng.integers(store.n_episodes))
+                s = int(rng.integers(store.lengths[e] - 8))
+                store.window(e, "image", s, s + 8)
+
+        print(f"store window reads: {n / timed(windows):.0f} windows/s (8 frames of {args.size} px, random)")
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -65,6 +65,21 @@ def timed(fn) -> float:
     return time.perf_counter() - start
 
 
+def kornia_baseline(params):
+    """kornia's VideoSequential with the same operations, the reference the module must beat."""
+    import kornia.augmentation as K
+
+    pipeline = K.VideoSequential(
+        K.RandomCrop((params.crop, params.crop)),
+        K.ColorJitter(*params.jitter, p=params.jitter_p),
+        K.RandomGrayscale(p=params.grayscale_p),
+        K.RandomGaussianBlur((params.blur_kernel, params.blur_kernel), params.blur_sigma, p=params.blur_p),
+        data_format="BTCHW",
+        same_on_frame=True,
+    )
+    return lambda clips: pipeline(clips.permute(0, 1, 4, 2, 3).float() / 255)
+
+
 def bare_mcap(paths: list[Path]) -> None:
     for path in paths:
         with open(path, "rb") as f:
@@ -119,8 +134,12 @@ def main() -> None:
         clips = torch.from_numpy(np.stack([textured_frames(8, params.size, s) for s in range(64)]))
         augment(clips[:2])
         seconds = min(timed(lambda: augment(clips)) for _ in range(3))
-        print(f"batched augmentation: {clips.shape[0] * clips.shape[1] / seconds:.0f} frames/s "
-              f"(64 clips x 8 frames, {params.size} px -> crop {params.crop})")
+        kornia_augment = kornia_baseline(params)
+        kornia_augment(clips[:2])
+        kornia_seconds = min(timed(lambda: kornia_augment(clips)) for _ in range(3))
+        frames_n = clips.shape[0] * clips.shape[1]
+        print(f"batched augmentation: {frames_n / seconds:.0f} frames/s vs kornia VideoSequential "
+              f"{frames_n / kornia_seconds:.0f} frames/s (64 clips x 8 frames, {params.size} px -> crop {params.crop})")
 
         store = EpisodeStore.open(work / "run-mcap" / "ingest" / "robot.zarr")
         rng = np.random.default_rng(0)

@@ -11,13 +11,14 @@ import pyarrow.parquet as pq
 class CurveLog:
     """Accumulates {step, metric...} rows; restored from a checkpoint on resume so curves continue."""
 
-    def __init__(self, rows: list[dict[str, float]] | None = None):
-        self.rows: list[dict[str, float]] = list(rows or [])
+    def __init__(self, rows: list[dict[str, float | str]] | None = None):
+        self.rows: list[dict[str, float | str]] = list(rows or [])
 
-    def add(self, step: int, **metrics: float) -> None:
-        self.rows.append({"step": int(step), **{k: float(v) for k, v in metrics.items()}})
+    def add(self, step: int, **metrics: float | str) -> None:
+        row = {k: v if isinstance(v, str) else float(v) for k, v in metrics.items()}
+        self.rows.append({"step": int(step), **row})
 
-    def state(self) -> list[dict[str, float]]:
+    def state(self) -> list[dict[str, float | str]]:
         return list(self.rows)
 
     def write(self, path: Path) -> None:

@@ -1,0 +1,82 @@
+"""Alignment metrics on synthetic labels with known answers."""
+
+import numpy as np
+import pytest
+
+from xskill.eval.alignment import (
+    alignment_metrics,
+    distribution_similarity,
+    normalized_mutual_information,
+    retrieval_chance,
+    retrieval_top1,
+)
+
+
+def test_nmi_perfect_mapping_is_one_and_independent_labels_near_zero():
+    rng = np.random.default_rng(0)
+    labels = rng.integers(0, 5, size=5000)
+    relabelled = np.array([7, 3, 11, 0, 2])[labels]
+    assert normalized_mutual_information(labels, relabelled) == pytest.approx(1.0)
+    assert normalized_mutual_information(labels, rng.integers(0, 5, size=5000)) < 0.01
+    # Splitting each label into two prototypes still determines the label: NMI high, below 1.
+    split = labels * 2 + rng.integers(0, 2, size=5000)
+    assert 0.6 < normalized_mutual_information(labels, split) < 1.0
+    assert normalized_mutual_information(np.zeros(10), np.zeros(10)) == 1.0
+
+
+def test_distribution_similarity_bounds():
+    assert distribution_similarity([1, 2, 3], [2, 4, 6]) == pytest.approx(1.0)
+    assert distribution_similarity([1, 0, 0], [0, 0, 5]) == pytest.approx(0.0, abs=1e-12)
+    partial = distribution_similarity([1, 1, 0], [0, 1, 1])
+    assert 0.0 < partial < 1.0
+
+
+def _clusters(rng, labels, centres, noise):
+    return centres[labels] + noise * rng.standard_normal((len(labels), centres.shape[1]))
+
+
+def test_retrieval_on_separable_clusters_beats_chance():
+    rng = np.random.default_rng(0)
+    centres = rng.standard_normal((4, 16)) * 5
+    labels_q, labels_r = rng.integers(0, 4, 300), rng.integers(0, 4, 400)
+    z_q, z_r = _clusters(rng, labels_q, centres, 0.1), _clusters(rng, labels_r, centres, 0.1)
+    assert retrieval_top1(z_q, labels_q, z_r, labels_r, block=64) == pytest.approx(1.0)
+    chance = retrieval_chance(labels_q, labels_r)
+    assert chance == pytest.approx(0.25, abs=0.05)
+    shuffled = rng.permutation(labels_r)
+    assert retrieval_top1(z_q, labels_q, z_r, shuffled) == pytest.approx(chance, abs=0.1)
+
+
+def test_chance_level_formula():
+    assert retrieval_chance(np.array([0, 0, 0, 1]), np.array([0, 1])) == pytest.approx(
+        0.75 * 0.5 + 0.25 * 0.5
+    )
+
+
+def test_alignment_metrics_for_aligned_and_misaligned_embodiments():
+    rng = np.random.default_rng(0)
+    n = 400
+    labels = np.tile(rng.integers(0, 4, n), 2)
+    labels[:10] = -1  # frames without a known sub-task are ignored
+    embodiment = np.array(["human"] * n + ["robot"] * n)
+    centres = rng.standard_normal((4, 8)) * 5
+    z = _clusters(rng, labels.clip(0), centres, 0.1)
+
+    aligned = alignment_metrics(labels.clip(0) * 2, z, labels, embodiment)
+    assert aligned["nmi"] == pytest.approx(1.0)
+    assert aligned["distribution_similarity"] == pytest.approx(1.0)
+    assert aligned["retrieval/human_to_robot"] == pytest.approx(1.0)
+    assert aligned["retrieval/robot_to_human"] == pytest.approx(1.0)
+    assert aligned["retrieval_chance/human_to_robot"] < 0.4
+    assert aligned["shared_prototypes"] == 1.0
+
+    # Robot frames on their own prototypes (+100): sub-tasks still separate, embodiments do not share.
+    split_ids = labels.clip(0) + (embodiment == "robot") * 100
+    split = alignment_metrics(split_ids, z, labels, embodiment)
+    assert split["nmi/human"] == pytest.approx(1.0) and split["nmi/robot"] == pytest.approx(1.0)
+    assert split["distribution_similarity"] == pytest.approx(0.0, abs=1e-12)
+    assert split["shared_prototypes"] == 0.0
+    assert set(split) >= {"distribution_similarity/0", "distribution_similarity/3"}
+
+    with pytest.raises(ValueError, match="two embodiments"):
+        alignment_metrics(split_ids, z, labels, np.array(["human"] * (2 * n)))

@@ -1,0 +1,225 @@
+"""Skill discovery: train the skill encoder + prototypes on videos of several embodiments.
+
+One iteration is one pass over every video. Each optimisation batch holds `batch_videos` videos
+of ONE embodiment, and batches alternate between embodiments: Sinkhorn's equal-partition
+constraint then applies within each embodiment, which forces both onto the same prototypes.
+Every sampled clip is augmented twice; loss = swav_coef * swapped prediction + tcn_coef * TCN.
+
+The run checkpoints to `workdir/checkpoint.pt` and resumes from it, so a killed run continues
+its curve. Batches and clips are drawn from generators seeded by (seed, iteration, step), and the
+torch RNG states are checkpointed, so a resumed run repeats exactly what an uninterrupted one does.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from xskill.config import AugmentParams, SkillParams
+from xskill.data.augment import ClipAugmenter, center_crop_normalise
+from xskill.data.clips import iter_episode_clips, sample_clips
+from xskill.data.sources import FrameSource
+from xskill.models.prototypes import Prototypes, swapped_prediction_loss
+from xskill.models.skill_encoder import SkillEncoder, clip_offsets
+from xskill.models.tcn import tcn_loss
+from xskill.train.checkpoint import load_checkpoint, save_checkpoint
+from xskill.train.curves import CurveLog
+
+Progress = Callable[[int, int, dict[str, float]], None]
+
+
+class SkillModel(nn.Module):
+    """Skill encoder + prototype layer: clips -> (z, prototype scores)."""
+
+    def __init__(self, params: SkillParams, image_size: int):
+        super().__init__()
+        self.encoder = SkillEncoder(params, image_size)
+        self.prototypes = Prototypes(params.width, params.prototypes)
+
+    def forward(self, clips: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        z = self.encoder(clips)
+        return z, self.prototypes(z)
+
+
+def batch_schedule(
+    video_counts: dict[str, int], batch_videos: int, rng: np.random.Generator
+) -> list[tuple[str, np.ndarray]]:
+    """One iteration's batches: shuffled videos of one embodiment each, embodiments alternating."""
+    batches = {}
+    for name, count in video_counts.items():
+        order = rng.permutation(count)
+        batches[name] = [order[i : i + batch_videos] for i in range(0, count, batch_videos)]
+    rounds = max(len(b) for b in batches.values())
+    return [(name, b[i]) for i in range(rounds) for name, b in batches.items() if i < len(b)]
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def train_skill_model(
+    sources: dict[str, FrameSource],
+    params: SkillParams,
+    augment: AugmentParams,
+    workdir: Path,
+    device: torch.device,
+    seed: int,
+    progress: Progress | None = None,
+) -> tuple[SkillModel, CurveLog]:
+    """Train (or resume, or just reload when finished) a skill model; `progress(step, total, row)`.
+
+    Curve rows: step, iteration, embodiment, loss, swav, tcn, data_s (sampling + augmentation),
+    step_s (whole step), clips_per_s.
+    """
+    checkpoint_path = Path(workdir) / "checkpoint.pt"
+    video_counts = {name: len(source.lengths) for name, source in sources.items()}
+    run_identity = {
+        "params": params.model_dump(),
+        "seed": seed,
+        "videos": video_counts,
+        "image_size": augment.crop,
+    }
+
+    torch.manual_seed(seed)
+    model = SkillModel(params, augment.crop).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=params.lr)
+    augmenter = ClipAugmenter(augment).to(device)
+    tcn_generator = torch.Generator().manual_seed(seed)
+    offsets = clip_offsets(params)
+    # The number of batches does not depend on the shuffle.
+    steps_per_iteration = len(batch_schedule(video_counts, params.batch_videos, np.random.default_rng(0)))
+    total_steps = params.iterations * steps_per_iteration
+    curves = CurveLog()
+    step = 0
+
+    if checkpoint_path.exists():
+        state = load_checkpoint(checkpoint_path)
+        if state["run"] != run_identity:
+            raise ValueError(
+                f"{checkpoint_path} belongs to a different run (parameters, seed or videos differ)"
+            )
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+        if device.type == "cuda":
+            torch.cuda.set_rng_state(state["cuda_rng"], device)
+        tcn_generator.set_state(state["tcn_rng"])
+        curves = CurveLog(state["curves"])
+        step = state["step"]
+
+    def save(iteration: int) -> None:
+        state = {
+            "run": run_identity,
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "step": step,
+            "iteration": iteration,
+            "torch_rng": torch.get_rng_state(),
+            "tcn_rng": tcn_generator.get_state(),
+            "curves": curves.state(),
+        }
+        if device.type == "cuda":
+            state["cuda_rng"] = torch.cuda.get_rng_state(device)
+        save_checkpoint(checkpoint_path, state)
+
+    model.train()
+    for iteration in range(step // steps_per_iteration, params.iterations):
+        schedule = batch_schedule(video_counts, params.batch_videos, np.random.default_rng([seed, iteration]))
+        frozen = iteration < params.freeze_prototypes_iters
+        for embodiment, episodes in schedule[step - iteration * steps_per_iteration :]:
+            started = time.perf_counter()
+            rng = np.random.default_rng([seed, iteration, step])
+            clips, starts = sample_clips(sources[embodiment], episodes, params.frames_per_video, offsets, rng)
+            clips = clips.to(device).flatten(0, 1)
+            # One kornia call for both views: each copy of a clip gets its own augmentation draw.
+            views = augmenter(torch.cat([clips, clips]))
+            _sync(device)
+            data_seconds = time.perf_counter() - started
+
+            _, scores = model(views)
+            scores_1, scores_2 = scores.chunk(2)
+            swav = swapped_prediction_loss(
+                scores_1, scores_2, params.sinkhorn_eps, params.sinkhorn_iters, params.temperature
+            )
+            per_video = (len(episodes), params.frames_per_video, -1)
+            tcn = 0.5 * sum(
+                tcn_loss(
+                    view_scores.view(per_video),
+                    starts,
+                    params.tcn_pos_window,
+                    params.tcn_neg_window,
+                    params.tcn_negatives,
+                    params.tcn_temperature,
+                    tcn_generator,
+                )
+                for view_scores in (scores_1, scores_2)
+            )
+            loss = params.swav_coef * swav + params.tcn_coef * tcn
+
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if frozen:
+                model.prototypes.weight.grad = None  # Adam skips a parameter without a gradient
+            optimizer.step()
+            if not frozen:
+                model.prototypes.normalise_()  # every forward (and the saved model) sees unit rows
+            step += 1
+
+            step_seconds = time.perf_counter() - started
+            curves.add(
+                step,
+                iteration=iteration,
+                embodiment=embodiment,
+                loss=loss.item(),
+                swav=swav.item(),
+                tcn=tcn.item(),
+                data_s=data_seconds,
+                step_s=step_seconds,
+                clips_per_s=len(clips) / step_seconds,
+            )
+            if step % params.checkpoint_every == 0 or step % steps_per_iteration == 0:
+                save(iteration)
+            if progress is not None:
+                progress(step, total_steps, curves.rows[-1])
+    return model, curves
+
+
+def load_skill_model(checkpoint_path: Path, device: torch.device) -> SkillModel:
+    """The trained model from a training checkpoint, in eval mode."""
+    state = load_checkpoint(checkpoint_path)
+    model = SkillModel(SkillParams(**state["run"]["params"]), state["run"]["image_size"])
+    model.load_state_dict(state["model"])
+    return model.to(device).eval()
+
+
+@torch.no_grad()
+def embed_source(
+    model: SkillModel, source: FrameSource, params: SkillParams, augment: AugmentParams, device: torch.device
+) -> list[np.ndarray]:
+    """z_t (float32, (T, width)) for every frame t of every episode: the clip starting at t, centre crop."""
+    was_training = model.training
+    model.eval()
+    offsets = clip_offsets(params)
+    embeddings = []
+    for episode in range(len(source.lengths)):
+        parts = [
+            model.encoder(center_crop_normalise(clips.to(device), augment.crop)).float().cpu().numpy()
+            for _, clips in iter_episode_clips(source, episode, offsets, params.embed_batch)
+        ]
+        embeddings.append(np.concatenate(parts))
+    model.train(was_training)
+    return embeddings
+
+
+@torch.no_grad()
+def prototype_probabilities(model: SkillModel, z: np.ndarray, temperature: float) -> np.ndarray:
+    """(T, width) skill vectors -> (T, K) softmax(prototype scores / temperature)."""
+    device = model.prototypes.weight.device
+    scores = model.prototypes(torch.as_tensor(z, dtype=torch.float32, device=device))
+    return torch.softmax(scores / temperature, dim=-1).cpu().numpy()

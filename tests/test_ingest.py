@@ -40,17 +40,18 @@ def test_ingest_augment_end_to_end(data_dir, tmp_path):
     assert table[0].tasks == ["kettle"] and table[0].task_ends == [15] and len(table[0].source_sha256) == 64
     assert table[3].tasks == ["kettle"] and table[3].task_ends == [10]
     aug = EpisodeStore.open(run / "augment/robot.zarr")
-    assert aug.lengths == robot.lengths and aug.get_episode(0)["image"].shape[1:] == (40, 40, 3)
+    assert aug.lengths == robot.lengths and aug.get_episode(0)["image"].shape[1:] == (48, 48, 3)
     assert (run / "augment/preview.png").stat().st_size > 0
 
     started = time.time()
     again = xskill("run", *common, *sources)
-    assert again.exit_code == 0 and again.output.count("skipped, up to date") == 2
+    assert again.exit_code == 0 and again.output.count("skipped, up to date") == 4
     assert time.time() - started < 10
 
-    status = xskill("status", *common, *sources, "--set", "augment.size=48")
-    assert "augment" in status.output and "augment.size: 40 -> 48" in status.output
-    assert status.output.count("up to date") == 1  # ingest
+    status = xskill("status", *common, *sources, "--set", "augment.size=56")
+    assert "augment" in status.output and "augment.size: 48 -> 56" in status.output
+    assert status.output.count("up to date") == 1  # ingest; augment and what reads it are stale
+    assert status.output.count("upstream 'augment' changed") == 2
 
 
 def test_bad_inputs_fail_cleanly_or_are_skipped(data_dir, tmp_path):
@@ -87,11 +88,11 @@ def test_profile_typo_exits_nonzero(tmp_path):
 
 def test_augmentation_is_consistent_within_a_clip_and_differs_across_clips():
     torch.manual_seed(0)
-    params = load_profile("tiny", ["augment.size=40", "augment.crop=32", "augment.blur_kernel=5", "augment.grayscale_p=0.5"]).augment
-    frame = np.random.default_rng(0).integers(0, 255, (40, 40, 3), dtype=np.uint8)
-    clips = torch.from_numpy(np.broadcast_to(frame, (16, 4, 40, 40, 3)).copy())
+    params = load_profile("tiny", ["augment.size=48", "augment.crop=40", "augment.blur_kernel=5", "augment.grayscale_p=0.5"]).augment
+    frame = np.random.default_rng(0).integers(0, 255, (48, 48, 3), dtype=np.uint8)
+    clips = torch.from_numpy(np.broadcast_to(frame, (16, 4, 48, 48, 3)).copy())
     out = ClipAugmenter(params)(clips)
-    assert out.shape == (16, 4, 3, 32, 32)
+    assert out.shape == (16, 4, 3, 40, 40)
     for clip in out:  # identical input frames stay identical within a clip
         assert torch.allclose(clip, clip[0].expand_as(clip), atol=1e-5)
     assert not torch.allclose(out[0], out[1])  # independent draws across clips

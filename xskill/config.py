@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PROFILE_DIR = REPO_ROOT / "pipeline"
@@ -120,11 +120,14 @@ class SkillParams(Section):
     lr: float = Field(1e-4, gt=0)
     checkpoint_every: int = Field(50, ge=1, description="optimizer steps between checkpoints")
     embed_batch: int = Field(128, ge=1, description="clips per forward pass when embedding")
+    retrieval_queries: int = Field(5000, ge=1, description="human frames sampled for the retrieval metric")
 
 
 class SatParams(Section):
     """Skill Alignment Transformer."""
 
+    obs: Literal["state", "image+proprio"] = Field("state", description="what the state encoder sees")
+    image_feature: int = Field(64, ge=1, description="state feature width (ResNet18 output for images)")
     tokens: int = Field(100, ge=1, description="N_SAT skill tokens per demonstration")
     layers: int = Field(16, ge=1)
     heads: int = Field(4, ge=1)
@@ -178,6 +181,16 @@ class Profile(Section):
     policy: PolicyParams = PolicyParams()
     eval: EvalParams = EvalParams()
 
+    @model_validator(mode="after")
+    def _consistent(self) -> Profile:
+        if self.augment.crop > self.augment.size:
+            raise ValueError(f"augment.crop ({self.augment.crop}) must not exceed augment.size ({self.augment.size})")
+        if self.augment.crop < 36:
+            raise ValueError(f"augment.crop ({self.augment.crop}) is below 36, the skill encoder's smallest input")
+        if self.policy.action_horizon > self.policy.pred_horizon:
+            raise ValueError("policy.action_horizon must not exceed policy.pred_horizon")
+        return self
+
     def get(self, dotted: str) -> Any:
         value: Any = self
         for part in dotted.split("."):
@@ -209,7 +222,9 @@ def _format_errors(source: str, exc: ValidationError) -> str:
     lines = []
     for err in exc.errors():
         key = ".".join(str(p) for p in err["loc"])
-        if err["type"] == "extra_forbidden":
+        if not key:  # a rule across several keys
+            lines.append(f"{source}: {err['msg'].removeprefix('Value error, ')}")
+        elif err["type"] == "extra_forbidden":
             lines.append(f"{source}: unknown key '{key}'{_closest(key)}")
         else:
             lines.append(f"{source}: '{key}': {err['msg']} (got {err.get('input')!r})")

@@ -29,3 +29,18 @@ class ArrayFrameSource:
 
     def frames(self, episode: int, indices: np.ndarray) -> np.ndarray:
         return self.episodes[episode][np.asarray(indices)]
+
+
+class SubsetSource:
+    """Some episodes of another source (e.g. the training split), renumbered from 0."""
+
+    def __init__(self, source: FrameSource, episodes: Sequence[int]):
+        self.source, self.episodes = source, list(episodes)
+
+    @property
+    def lengths(self) -> list[int]:
+        all_lengths = self.source.lengths
+        return [all_lengths[e] for e in self.episodes]
+
+    def frames(self, episode: int, indices: np.ndarray) -> np.ndarray:
+        return self.source.frames(self.episodes[episode], indices)

@@ -1,0 +1,141 @@
+import numpy as np
+import pytest
+import torch
+
+from xskill.config import PolicyParams
+from xskill.data.windows import PolicyWindows, to_torch
+from xskill.train.checkpoint import load_checkpoint
+from xskill.train.policy import train_policy
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny models on shared cores: one thread is faster than two that wait on each other."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def smooth_episode(length: int, z_dim: int = 4) -> dict:
+    t = np.linspace(0.0, 1.0, length, dtype=np.float32)
+    action = np.stack([np.sin(2 * np.pi * t), np.cos(2 * np.pi * t), t], axis=1)
+    return {
+        "obs": {
+            "qpos": np.concatenate([action, 0.5 * action, np.zeros((length, 3), np.float32)], axis=1),
+            "object_qpos": np.ones((length, 4), np.float32),  # constant: exercises the normaliser's guard
+        },
+        "action": action,
+        "z": np.tile(np.eye(z_dim, dtype=np.float32)[:1], (length, 1)),
+    }
+
+
+def test_policy_overfits_one_trajectory(tmp_path):
+    params = PolicyParams(
+        obs="state",
+        down_dims=(32, 64),
+        pred_horizon=8,
+        action_horizon=4,
+        train_timesteps=20,
+        inference_steps=10,
+        lr=3e-3,
+        warmup_steps=10,
+        batch=30,
+        epochs=400,
+        checkpoint_every=10_000,
+    )
+    ep = smooth_episode(30)
+    policy, curve = train_policy([ep], params, tmp_path, "cpu", seed=0)
+    assert curve.rows[-1]["step"] == 400
+    assert np.mean([r["loss"] for r in curve.rows[-20:]]) < 0.3 * np.mean(
+        [r["loss"] for r in curve.rows[:20]]
+    )
+
+    windows = PolicyWindows([ep], params.obs_horizon, params.pred_horizon)
+    batch = to_torch(windows.batch(np.arange(30)), "cpu")
+    true_chunks = batch["action"][:, params.obs_horizon - 1 : params.obs_horizon - 1 + params.action_horizon]
+    errors = []
+    for seed in range(3):
+        predicted = policy.predict_action(
+            batch["obs"], batch["z"], generator=torch.Generator().manual_seed(seed)
+        )
+        errors.append((predicted - true_chunks).abs())
+    errors = torch.stack(errors)
+    # actions span [-1, 1]: a mean error under 0.15 is a chunk that follows the curve, where the
+    # constant-mean guess is off by ~0.5
+    assert errors.mean() < 0.15
+    assert errors.amax(dim=(2, 3)).median() < 0.25
+
+
+def resume_params():
+    return PolicyParams(
+        obs="state",
+        down_dims=(8, 16),
+        groups=4,
+        kernel=3,
+        pred_horizon=4,
+        action_horizon=2,
+        train_timesteps=10,
+        inference_steps=2,
+        warmup_steps=2,
+        batch=8,
+        epochs=3,
+        checkpoint_every=4,
+    )
+
+
+def test_interrupted_training_resumes_where_it_stopped(tmp_path):
+    episodes = [smooth_episode(12), smooth_episode(8)]  # 20 windows -> 3 steps per epoch, 9 in all
+    params = resume_params()
+    _, straight = train_policy(episodes, params, tmp_path / "straight", "cpu", seed=3)
+
+    def crash_at_step_6(step, total, loss):
+        assert total == 9
+        if step == 6:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_policy(episodes, params, tmp_path / "resumed", "cpu", seed=3, progress=crash_at_step_6)
+    saved = load_checkpoint(tmp_path / "resumed" / "checkpoint.pt")
+    assert saved["step"] == 4
+    seen = []
+    policy, resumed = train_policy(
+        episodes,
+        params,
+        tmp_path / "resumed",
+        "cpu",
+        seed=3,
+        progress=lambda step, total, loss: seen.append(step),
+    )
+    assert seen == [5, 6, 7, 8, 9]
+    assert [r["step"] for r in resumed.rows] == list(range(1, 10))
+    assert [r["epoch"] for r in resumed.rows] == [0, 0, 0, 1, 1, 1, 2, 2, 2]
+    np.testing.assert_allclose(
+        [r["loss"] for r in resumed.rows], [r["loss"] for r in straight.rows], rtol=1e-5
+    )
+    np.testing.assert_allclose([r["lr"] for r in resumed.rows], [r["lr"] for r in straight.rows])
+
+    # a finished run returns at once, with the EMA weights of the checkpoint
+    again, curve = train_policy(
+        episodes,
+        params,
+        tmp_path / "resumed",
+        "cpu",
+        seed=3,
+        progress=lambda *a: pytest.fail("trained again"),
+    )
+    assert len(curve.rows) == 9
+    for a, b in zip(again.state_dict().values(), policy.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_checkpoint_is_plain_data_and_refuses_other_settings(tmp_path):
+    episodes = [smooth_episode(12)]
+    train_policy(episodes, resume_params(), tmp_path, "cpu", seed=0)
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert {"config", "model", "ema", "optimizer", "lr_schedule", "curve", "step"} <= state.keys()
+    assert isinstance(state["config"]["params"], dict)
+    with pytest.raises(ValueError, match="other settings"):
+        train_policy(
+            episodes, resume_params().model_copy(update={"down_dims": (8, 8)}), tmp_path, "cpu", seed=0
+        )

@@ -1,0 +1,87 @@
+import numpy as np
+import pytest
+import torch
+
+from xskill.config import SatParams
+from xskill.train.sat import split_episodes, train_sat
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny models on shared cores: one thread is faster than two that wait on each other."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def two_skill_episodes(count: int, length: int = 20, seed: int = 0):
+    """Each demo does two of four skills in a random order; the state only tells how far along the
+    robot is. Knowing *which* skill is due needs the demo's skill list: the state alone cannot
+    beat predicting the mean."""
+    rng = np.random.default_rng(seed)
+    skills = rng.normal(size=(4, 8)).astype(np.float32)
+    skills /= np.linalg.norm(skills, axis=1, keepdims=True)
+    phase = np.linspace(0, 1, length, dtype=np.float32)
+    episodes = []
+    for _ in range(count):
+        first, second = rng.choice(4, size=2, replace=False)
+        z = np.where(phase[:, None] < 0.5, skills[first], skills[second])
+        z = z + rng.normal(scale=0.02, size=z.shape).astype(np.float32)
+        qpos = np.zeros((length, 9), np.float32)
+        qpos[:, 0] = phase
+        episodes.append({"obs": {"qpos": qpos}, "z": z})
+    return episodes, skills
+
+
+def sat_params(**overrides):
+    base = dict(
+        tokens=8,
+        layers=2,
+        heads=2,
+        ff=64,
+        epochs=40,
+        batch=64,
+        lr=3e-3,
+        holdout_fraction=0.2,
+        checkpoint_every=1000,
+    )
+    return SatParams(**(base | overrides))
+
+
+def test_sat_learns_to_read_the_skill_list(tmp_path):
+    episodes, skills = two_skill_episodes(40)
+    sat, curve, metrics = train_sat(episodes, sat_params(), tmp_path, "cpu", seed=0, prototypes=skills)
+    assert metrics["heldout_episodes"] == 8 and metrics["train_episodes"] == 32
+    assert curve.rows[-1]["step"] == 40 * 10
+    assert metrics["mse"] < 0.3 * metrics["mean_baseline_mse"]
+    assert metrics["cosine"] > 0.8
+    assert metrics["prototype_match"] > 0.75
+
+
+def test_split_holds_out_whole_episodes():
+    train, held = split_episodes(10, 0.2, seed=0)
+    assert len(held) == 2 and len(train) == 8 and not set(train) & set(held)
+    assert split_episodes(1, 0.5, seed=0)[1].size == 0  # never holds out the only episode
+    assert split_episodes(5, 0.0, seed=0)[1].size == 0
+
+
+def test_sat_resume_continues_the_step_count(tmp_path):
+    episodes, _ = two_skill_episodes(6, length=10)
+    params = sat_params(
+        epochs=3, batch=16, checkpoint_every=2, holdout_fraction=0.0
+    )  # 60 samples: 4 steps per epoch
+
+    def crash(step, total, loss):
+        if step == 5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_sat(episodes, params, tmp_path / "run", "cpu", seed=1, progress=crash)
+    _, resumed, metrics = train_sat(episodes, params, tmp_path / "run", "cpu", seed=1)
+    _, straight, _ = train_sat(episodes, params, tmp_path / "straight", "cpu", seed=1)
+    assert [r["step"] for r in resumed.rows] == list(range(1, 13))
+    np.testing.assert_allclose(
+        [r["loss"] for r in resumed.rows], [r["loss"] for r in straight.rows], rtol=1e-5
+    )
+    assert metrics["heldout_episodes"] == 0

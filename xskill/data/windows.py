@@ -1,0 +1,140 @@
+"""Training samples over robot episodes, built from plain arrays.
+
+An episode is a mapping {"obs": {key: (T, ...)}, "action": (T, A), "z": (T, D)}. Episodes are
+concatenated along time (like diffusion_policy's replay buffer) and every sample is a set of
+integer indices into those flat arrays, computed for all time steps at once, so a batch is one
+fancy-indexing gather per key: no Python loop per sample.
+
+- `PolicyWindows`: for each time t, observations t-To+1..t and the action chunk
+  t-To+1..t-To+Tp (diffusion_policy's alignment: the chunk starts at the oldest observation, so the
+  current action sits at index To-1). Steps before the episode start repeat its first frame,
+  steps after its end repeat its last action (the robot holds still), never crossing episodes.
+- `SkillAlignmentSamples`: for each time t, the observation at t, the skill tokens drawn from the
+  episode's z list, and the target z_t.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from xskill.models.sat import sample_skill_tokens
+
+Episode = Mapping[str, Any]
+
+
+def episode_lengths(episodes: Sequence[Episode]) -> np.ndarray:
+    if not episodes:
+        raise ValueError("no episodes given")
+    lengths = []
+    for i, ep in enumerate(episodes):
+        length = len(ep["z"])
+        arrays = {"z": ep["z"], **({"action": ep["action"]} if "action" in ep else {}), **ep["obs"]}
+        wrong = {k: len(v) for k, v in arrays.items() if len(v) != length}
+        if wrong:
+            raise ValueError(f"episode {i}: arrays differ in length along time (z has {length}, {wrong})")
+        lengths.append(length)
+    return np.asarray(lengths, dtype=np.int64)
+
+
+def concat_obs(episodes: Sequence[Episode]) -> dict[str, np.ndarray]:
+    """Per key, all episodes along time; floats as float32 (half the memory, what the models use)."""
+    out = {}
+    for key in sorted(episodes[0]["obs"]):
+        flat = np.concatenate([np.asarray(ep["obs"][key]) for ep in episodes])
+        out[key] = flat.astype(np.float32) if flat.dtype.kind == "f" else flat
+    return out
+
+
+def window_indices(lengths: np.ndarray, obs_horizon: int, pred_horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat indices (N, obs_horizon) of observations and (N, pred_horizon) of actions, N = sum(lengths)."""
+    ends = np.cumsum(lengths)
+    first = np.repeat(ends - lengths, lengths)[:, None]
+    last = np.repeat(ends - 1, lengths)[:, None]
+    t = np.arange(ends[-1])[:, None]
+    obs_offsets = np.arange(-(obs_horizon - 1), 1)
+    action_offsets = np.arange(-(obs_horizon - 1), pred_horizon - (obs_horizon - 1))
+    obs_index = np.clip(t + obs_offsets, first, last)
+    action_index = np.clip(t + action_offsets, first, last)
+    return obs_index, action_index
+
+
+class PolicyWindows:
+    def __init__(self, episodes: Sequence[Episode], obs_horizon: int, pred_horizon: int):
+        lengths = episode_lengths(episodes)
+        self.obs = concat_obs(episodes)
+        self.action = np.concatenate([np.asarray(ep["action"], dtype=np.float32) for ep in episodes])
+        self.z = np.concatenate([np.asarray(ep["z"], dtype=np.float32) for ep in episodes])
+        self.obs_index, self.action_index = window_indices(lengths, obs_horizon, pred_horizon)
+
+    def __len__(self) -> int:
+        return len(self.z)
+
+    @property
+    def obs_shapes(self) -> dict[str, tuple[int, ...]]:
+        return {k: v.shape[1:] for k, v in self.obs.items()}
+
+    @property
+    def action_dim(self) -> int:
+        return self.action.shape[1]
+
+    @property
+    def z_dim(self) -> int:
+        return self.z.shape[1]
+
+    def batch(self, indices: np.ndarray) -> dict[str, Any]:
+        """-> {"obs": {key: (B, To, ...)}, "action": (B, Tp, A), "z": (B, D)} numpy arrays."""
+        obs_index = self.obs_index[indices]
+        return {
+            "obs": {k: v[obs_index] for k, v in self.obs.items()},
+            "action": self.action[self.action_index[indices]],
+            "z": self.z[indices],
+        }
+
+
+class SkillAlignmentSamples:
+    def __init__(self, episodes: Sequence[Episode]):
+        lengths = episode_lengths(episodes)
+        self.obs = concat_obs(episodes)
+        self.z = np.concatenate([np.asarray(ep["z"], dtype=np.float32) for ep in episodes])
+        self.episode_of = np.repeat(np.arange(len(episodes)), lengths)
+        self.z_lists = [np.asarray(ep["z"], dtype=np.float32) for ep in episodes]
+
+    def __len__(self) -> int:
+        return len(self.z)
+
+    @property
+    def obs_shapes(self) -> dict[str, tuple[int, ...]]:
+        return {k: v.shape[1:] for k, v in self.obs.items()}
+
+    @property
+    def z_dim(self) -> int:
+        return self.z.shape[1]
+
+    def draw_skill_tokens(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """A fresh (episodes, n, D) draw of each episode's skill tokens."""
+        return np.stack([sample_skill_tokens(z_list, n, rng) for z_list in self.z_lists])
+
+    def batch(self, indices: np.ndarray, skill_tokens: np.ndarray) -> dict[str, Any]:
+        """-> {"obs": {key: (B, ...)}, "skill_tokens": (B, n, D), "z": (B, D)} numpy arrays."""
+        return {
+            "obs": {k: v[indices] for k, v in self.obs.items()},
+            "skill_tokens": skill_tokens[self.episode_of[indices]],
+            "z": self.z[indices],
+        }
+
+
+def to_torch(batch: Any, device: torch.device | str) -> Any:
+    """Nested dict of numpy arrays -> same structure of tensors on `device`."""
+    if isinstance(batch, Mapping):
+        return {k: to_torch(v, device) for k, v in batch.items()}
+    return torch.from_numpy(np.ascontiguousarray(batch)).to(device, non_blocking=True)
+
+
+def shuffled_batches(size: int, batch: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """One epoch of sample indices in random order; the last batch may be smaller."""
+    order = rng.permutation(size)
+    return [order[i : i + batch] for i in range(0, size, batch)]

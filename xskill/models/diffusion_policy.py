@@ -1,0 +1,120 @@
+"""Skill-conditioned diffusion policy pi(a_t..t+H | o_{t-To+1..t}, z_t).
+
+Training adds DDPM noise to a normalised action chunk and regresses the noise; inference runs
+DDIM with few steps (same betas) for real-time control. The condition is the features of the
+last `obs_horizon` observations ++ the skill vector z. The action chunk is aligned as in
+diffusion_policy: it starts at the oldest observed step t-To+1, so the actions to execute now are
+the slice from index To-1.
+
+Normalisers (low-dim obs in the encoder, actions here) are buffers of the module, so a saved
+policy carries them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+from diffusers import DDIMScheduler, DDPMScheduler
+from torch import nn
+from torch.nn import functional as F
+
+from xskill.config import PolicyParams
+from xskill.models.normalizer import MinMaxNormalizer
+from xskill.models.obs_encoder import make_obs_encoder
+from xskill.models.unet1d import ConditionalUnet1D
+
+BETA_SCHEDULE = "squaredcos_cap_v2"
+
+
+class SkillConditionedDiffusionPolicy(nn.Module):
+    def __init__(
+        self, obs_shapes: Mapping[str, tuple[int, ...]], action_dim: int, z_dim: int, params: PolicyParams
+    ):
+        super().__init__()
+        if params.obs_horizon - 1 + params.action_horizon > params.pred_horizon:
+            raise ValueError("obs_horizon - 1 + action_horizon must not exceed pred_horizon")
+        self.params = params
+        self.obs_shapes = {k: tuple(int(d) for d in v) for k, v in obs_shapes.items()}
+        self.action_dim = action_dim
+        self.z_dim = z_dim
+        self.obs_encoder = make_obs_encoder(params.obs, self.obs_shapes, params.image_feature)
+        self.action_normalizer = MinMaxNormalizer(action_dim)
+        cond_dim = params.obs_horizon * self.obs_encoder.out_dim + z_dim
+        self.model = ConditionalUnet1D(action_dim, cond_dim, params.down_dims, params.kernel, params.groups)
+        schedule = dict(
+            num_train_timesteps=params.train_timesteps,
+            beta_schedule=BETA_SCHEDULE,
+            prediction_type="epsilon",
+            clip_sample=True,
+        )
+        self.noise_scheduler = DDPMScheduler(**schedule)
+        self.inference_scheduler = DDIMScheduler(**schedule)
+
+    def config(self) -> dict[str, Any]:
+        """Everything needed to rebuild the module, as plain data (loadable with weights_only=True)."""
+        return {
+            "obs_shapes": {k: list(v) for k, v in self.obs_shapes.items()},
+            "action_dim": self.action_dim,
+            "z_dim": self.z_dim,
+            "params": self.params.model_dump(mode="json"),
+        }
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any]) -> SkillConditionedDiffusionPolicy:
+        shapes = {k: tuple(v) for k, v in config["obs_shapes"].items()}
+        return cls(shapes, config["action_dim"], config["z_dim"], PolicyParams(**config["params"]))
+
+    def fit_normalizers(self, obs: Mapping[str, np.ndarray], action: np.ndarray) -> None:
+        """obs / action: the training data, (N, dim) per key (all frames of all episodes)."""
+        self.obs_encoder.fit_normalizers(obs)
+        self.action_normalizer.fit(action)
+
+    def condition(self, obs: Mapping[str, torch.Tensor], z: torch.Tensor) -> torch.Tensor:
+        """obs: (B, To, ...) per key, z: (B, D) -> (B, To * F + D)."""
+        features = self.obs_encoder(obs).flatten(start_dim=1)
+        return torch.cat([features, z.float()], dim=-1)
+
+    def compute_loss(
+        self,
+        obs: Mapping[str, torch.Tensor],
+        action: torch.Tensor,
+        z: torch.Tensor,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """obs (B, To, ...), action (B, pred_horizon, A) unnormalised, z (B, D) -> scalar MSE on the noise."""
+        cond = self.condition(obs, z)
+        clean = self.action_normalizer.normalize(action.float())
+        noise = torch.randn(clean.shape, generator=generator, device=clean.device)
+        timesteps = torch.randint(
+            0, self.params.train_timesteps, (clean.shape[0],), generator=generator, device=clean.device
+        )
+        noisy = self.noise_scheduler.add_noise(clean, noise, timesteps)
+        return F.mse_loss(self.model(noisy, timesteps, cond), noise)
+
+    @torch.no_grad()
+    def predict_action(
+        self,
+        obs: Mapping[str, torch.Tensor],
+        z: torch.Tensor,
+        generator: torch.Generator | None = None,
+        inference_steps: int | None = None,
+    ) -> torch.Tensor:
+        """obs (B, To, ...), z (B, D) -> (B, action_horizon, A) unnormalised actions from the current step.
+
+        inference_steps: DDIM steps, the profile's `inference_steps` unless given (latency trade-off).
+        """
+        cond = self.condition(obs, z)
+        shape = (cond.shape[0], self.params.pred_horizon, self.action_dim)
+        sample = torch.randn(shape, generator=generator, device=cond.device)
+        self.inference_scheduler.set_timesteps(
+            inference_steps or self.params.inference_steps, device=cond.device
+        )
+        for t in self.inference_scheduler.timesteps:
+            noise = self.model(sample, t, cond)
+            sample = self.inference_scheduler.step(noise, t, sample, generator=generator).prev_sample
+        actions = self.action_normalizer.unnormalize(sample)
+        start = self.params.obs_horizon - 1
+        return actions[:, start : start + self.params.action_horizon]

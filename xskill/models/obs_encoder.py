@@ -1,0 +1,88 @@
+"""Observation encoders: an obs dict of (B, To, ...) arrays -> per-step features (B, To, F).
+
+Two kinds, chosen by the profile's `policy.obs`:
+- 'state': every low-dim key (e.g. qpos 9 + object_qpos 21), normalised to [-1, 1], concatenated
+  and passed through an MLP. This is the CPU setting: no camera needed.
+- 'image+proprio': the paper's setting, ResNet18 (GroupNorm, from scratch) on the uint8 camera
+  image with ImageNet normalisation, concatenated with the normalised proprioception (qpos).
+
+Every low-dim key given is used, so pass only what the robot may observe (for 'image+proprio':
+image and qpos, no simulator object state). The low-dim normalisers live inside the encoder, so a
+saved model carries them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import torch
+from torch import nn
+
+from xskill.models.normalizer import MinMaxNormalizer
+from xskill.models.resnet import ResNet18
+
+OBS_KINDS = ("state", "image+proprio")
+IMAGE_KEY = "image"
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+STATE_MLP_HIDDEN = 256
+
+
+class ObsEncoder(nn.Module):
+    def __init__(self, kind: str, shapes: Mapping[str, tuple[int, ...]], feature_dim: int):
+        super().__init__()
+        if kind not in OBS_KINDS:
+            raise ValueError(f"unknown obs kind '{kind}'; expected one of {OBS_KINDS}")
+        self.kind = kind
+        self.lowdim_keys = sorted(k for k in shapes if k != IMAGE_KEY)
+        if not self.lowdim_keys:
+            raise ValueError(f"obs kind '{kind}' needs at least one low-dim key (e.g. 'qpos')")
+        for key in self.lowdim_keys:
+            if len(shapes[key]) != 1:
+                raise ValueError(
+                    f"obs '{key}' has shape {tuple(shapes[key])}; low-dim keys must be 1-d per step"
+                )
+        self.normalizers = nn.ModuleDict({k: MinMaxNormalizer(shapes[k][0]) for k in self.lowdim_keys})
+        lowdim = sum(shapes[k][0] for k in self.lowdim_keys)
+        if kind == "state":
+            if IMAGE_KEY in shapes:
+                raise ValueError("obs kind 'state' takes low-dim keys only, but an 'image' key was given")
+            self.image_net = None
+            self.state_mlp = nn.Sequential(
+                nn.Linear(lowdim, STATE_MLP_HIDDEN), nn.Mish(), nn.Linear(STATE_MLP_HIDDEN, feature_dim)
+            )
+            self.out_dim = feature_dim
+        else:
+            if IMAGE_KEY not in shapes or len(shapes[IMAGE_KEY]) != 3 or shapes[IMAGE_KEY][2] != 3:
+                raise ValueError("obs kind 'image+proprio' needs an 'image' key of shape (H, W, 3)")
+            self.image_net = ResNet18(feature_dim)
+            self.state_mlp = None
+            self.out_dim = feature_dim + lowdim
+            self.register_buffer("image_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
+            self.register_buffer("image_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
+
+    def fit_normalizers(self, obs: Mapping[str, np.ndarray]) -> None:
+        """obs: arrays (N, dim) (or with more leading axes) of the training data."""
+        for key in self.lowdim_keys:
+            self.normalizers[key].fit(obs[key])
+
+    def forward(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        batch, steps = obs[self.lowdim_keys[0]].shape[:2]
+        lowdim = torch.cat([self.normalizers[k].normalize(obs[k].float()) for k in self.lowdim_keys], dim=-1)
+        lowdim = lowdim.reshape(batch * steps, -1)
+        if self.kind == "state":
+            features = self.state_mlp(lowdim)
+        else:
+            images = obs[IMAGE_KEY].reshape(batch * steps, *obs[IMAGE_KEY].shape[2:])
+            images = images.permute(0, 3, 1, 2).float().div(255.0)
+            images = (images - self.image_mean) / self.image_std
+            features = torch.cat([self.image_net(images), lowdim], dim=-1)
+        return features.reshape(batch, steps, -1)
+
+
+def make_obs_encoder(kind: str, shapes: Mapping[str, tuple[int, ...]], feature_dim: int) -> ObsEncoder:
+    """kind: 'state' | 'image+proprio'; shapes: per-step shape of each obs key, e.g.
+    {'qpos': (9,), 'object_qpos': (21,)}; feature_dim: MLP output ('state') or ResNet output per
+    image ('image+proprio', the profile's `policy.image_feature`)."""
+    return ObsEncoder(kind, shapes, feature_dim)

@@ -1,0 +1,125 @@
+"""Training loop of the skill-conditioned diffusion policy (teacher forcing: ground-truth z_t).
+
+One loop, every hyperparameter from the profile's `policy` section: AdamW, cosine learning rate
+with warm-up, EMA of the weights (power schedule, as diffusion_policy), a checkpoint every
+`checkpoint_every` steps and at the end. A rerun in the same workdir resumes from the checkpoint:
+the step count, curve, optimizer, EMA and noise generator continue, and each epoch's batch order
+is derived from (seed, epoch), so an interrupted run ends where an uninterrupted one would. That
+makes resume exact mid-epoch, so epoch ends need no save of their own (with a small data set an
+epoch is a step or two, and a save per epoch would cost more than the training). The policy
+returned is the EMA copy, the one to evaluate.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from diffusers.optimization import get_cosine_schedule_with_warmup
+from diffusers.training_utils import EMAModel
+
+from xskill.config import PolicyParams
+from xskill.data.windows import Episode, PolicyWindows, shuffled_batches, to_torch
+from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
+from xskill.train.checkpoint import load_checkpoint, save_checkpoint
+from xskill.train.curves import CurveLog
+
+CHECKPOINT_NAME = "checkpoint.pt"
+Progress = Callable[[int, int, float], None]  # (step, total_steps, loss)
+
+
+def train_policy(
+    episodes: Sequence[Episode],
+    params: PolicyParams,
+    workdir: Path,
+    device: torch.device | str,
+    seed: int,
+    progress: Progress | None = None,
+) -> tuple[SkillConditionedDiffusionPolicy, CurveLog]:
+    device = torch.device(device)
+    checkpoint_path = Path(workdir) / CHECKPOINT_NAME
+    torch.manual_seed(seed)  # weight initialisation
+
+    windows = PolicyWindows(episodes, params.obs_horizon, params.pred_horizon)
+    policy = SkillConditionedDiffusionPolicy(windows.obs_shapes, windows.action_dim, windows.z_dim, params)
+    policy.fit_normalizers(windows.obs, windows.action)
+    policy.to(device).train()
+    ema = EMAModel(policy.parameters(), use_ema_warmup=True, power=params.ema_power)
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=params.lr, weight_decay=params.weight_decay)
+    steps_per_epoch = math.ceil(len(windows) / params.batch)
+    total_steps = params.epochs * steps_per_epoch
+    lr_schedule = get_cosine_schedule_with_warmup(optimizer, params.warmup_steps, total_steps)
+    noise_generator = torch.Generator(device).manual_seed(seed)
+    curve = CurveLog()
+    step = 0
+
+    if checkpoint_path.exists():
+        state = load_checkpoint(checkpoint_path)
+        if state["config"] != policy.config():
+            raise ValueError(
+                f"{checkpoint_path} was written with other settings or data shapes; "
+                "remove it (or use a fresh workdir) to train from scratch"
+            )
+        policy.load_state_dict(state["model"])
+        ema.load_state_dict(state["ema"])
+        ema.to(device)
+        optimizer.load_state_dict(state["optimizer"])
+        lr_schedule.load_state_dict(state["lr_schedule"])
+        noise_generator.set_state(state["noise_generator"])
+        curve = CurveLog(state["curve"])
+        step = state["step"]
+    resumed_step = step
+
+    def save() -> None:
+        save_checkpoint(
+            checkpoint_path,
+            {
+                "config": policy.config(),
+                "model": policy.state_dict(),
+                "ema": ema.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "lr_schedule": lr_schedule.state_dict(),
+                "noise_generator": noise_generator.get_state(),
+                "curve": curve.state(),
+                "step": step,
+            },
+        )
+
+    for epoch in range(step // steps_per_epoch, params.epochs):
+        batches = shuffled_batches(len(windows), params.batch, np.random.default_rng([seed, epoch]))
+        for indices in batches[step - epoch * steps_per_epoch :]:  # skips what a resumed run already did
+            batch = to_torch(windows.batch(indices), device)
+            loss = policy.compute_loss(batch["obs"], batch["action"], batch["z"], generator=noise_generator)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            lr = optimizer.param_groups[0]["lr"]
+            optimizer.step()
+            lr_schedule.step()
+            ema.step(policy.parameters())
+            step += 1
+            curve.add(step, epoch=epoch, loss=loss.item(), lr=lr)
+            if progress is not None:
+                progress(step, total_steps, loss.item())
+            if step % params.checkpoint_every == 0:
+                save()
+    if step != resumed_step and step % params.checkpoint_every != 0:
+        save()  # the finished state, so a rerun returns at once
+
+    ema_policy = copy.deepcopy(policy)
+    ema.copy_to(ema_policy.parameters())
+    return ema_policy.eval(), curve
+
+
+def save_policy(path: Path, policy: SkillConditionedDiffusionPolicy) -> None:
+    save_checkpoint(Path(path), {"config": policy.config(), "model": policy.state_dict()})
+
+
+def load_policy(path: Path, device: torch.device | str = "cpu") -> SkillConditionedDiffusionPolicy:
+    state = load_checkpoint(Path(path))
+    policy = SkillConditionedDiffusionPolicy.from_config(state["config"])
+    policy.load_state_dict(state["model"])
+    return policy.to(device).eval()

@@ -1,0 +1,159 @@
+"""Training loop of the Skill Alignment Transformer, and its held-out evaluation.
+
+SAT learns, from robot demos alone, to read "which skill now" off a demo's skill list and the
+robot's state: MSE between its prediction and the demo's own z_t. The skill tokens are re-drawn
+every epoch (the authors drew them once per episode, so SAT saw a single subset of each demo).
+Whole episodes are held out, because frames of one episode are near-duplicates: a frame-level
+split would measure memorisation. Checkpoint and resume work as in the policy loop.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from xskill.config import SatParams
+from xskill.data.windows import Episode, SkillAlignmentSamples, shuffled_batches, to_torch
+from xskill.models.sat import SkillAlignmentTransformer
+from xskill.train.checkpoint import load_checkpoint, save_checkpoint
+from xskill.train.curves import CurveLog
+
+CHECKPOINT_NAME = "checkpoint.pt"
+EVAL_BATCH = 256
+Progress = Callable[[int, int, float], None]  # (step, total_steps, loss)
+
+
+def split_episodes(count: int, holdout_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(train, held-out) episode indices; at least one held out when the fraction asks for any and
+    at least one left to train on."""
+    order = np.random.default_rng(seed).permutation(count)
+    held = min(max(round(holdout_fraction * count), 1 if holdout_fraction > 0 else 0), count - 1)
+    return np.sort(order[held:]), np.sort(order[:held])
+
+
+def train_sat(
+    episodes: Sequence[Episode],
+    params: SatParams,
+    workdir: Path,
+    device: torch.device | str,
+    seed: int,
+    progress: Progress | None = None,
+    *,
+    prototypes: np.ndarray | None = None,
+) -> tuple[SkillAlignmentTransformer, CurveLog, dict[str, float]]:
+    """episodes: {"obs", "z"} per robot episode (actions unused). prototypes (K, D), optional:
+    adds the held-out share of predictions whose nearest prototype is the target's."""
+    device = torch.device(device)
+    checkpoint_path = Path(workdir) / CHECKPOINT_NAME
+    torch.manual_seed(seed)  # weight initialisation
+
+    train_ids, held_ids = split_episodes(len(episodes), params.holdout_fraction, seed)
+    train_set = SkillAlignmentSamples([episodes[i] for i in train_ids])
+    sat = SkillAlignmentTransformer(params.obs, train_set.obs_shapes, train_set.z_dim, params, params.image_feature)
+    sat.obs_encoder.fit_normalizers(train_set.obs)
+    sat.to(device).train()
+    optimizer = torch.optim.Adam(sat.parameters(), lr=params.lr)
+    steps_per_epoch = math.ceil(len(train_set) / params.batch)
+    total_steps = params.epochs * steps_per_epoch
+    curve = CurveLog()
+    step = 0
+
+    if checkpoint_path.exists():
+        state = load_checkpoint(checkpoint_path)
+        if state["config"] != sat.config():
+            raise ValueError(
+                f"{checkpoint_path} was written with other settings or data shapes; "
+                "remove it (or use a fresh workdir) to train from scratch"
+            )
+        sat.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        curve = CurveLog(state["curve"])
+        step = state["step"]
+    resumed_step = step
+
+    def save() -> None:
+        save_checkpoint(
+            checkpoint_path,
+            {
+                "config": sat.config(),
+                "model": sat.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "curve": curve.state(),
+                "step": step,
+            },
+        )
+
+    for epoch in range(step // steps_per_epoch, params.epochs):
+        epoch_rng = np.random.default_rng([seed, epoch])
+        skill_tokens = train_set.draw_skill_tokens(params.tokens, epoch_rng)
+        batches = shuffled_batches(len(train_set), params.batch, epoch_rng)
+        for indices in batches[step - epoch * steps_per_epoch :]:  # skips what a resumed run already did
+            batch = to_torch(train_set.batch(indices, skill_tokens), device)
+            loss = F.mse_loss(sat(batch["obs"], batch["skill_tokens"]), batch["z"])
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            step += 1
+            curve.add(step, epoch=epoch, loss=loss.item())
+            if progress is not None:
+                progress(step, total_steps, loss.item())
+            if step % params.checkpoint_every == 0:
+                save()
+    if step != resumed_step and step % params.checkpoint_every != 0:
+        save()  # the finished state, so a rerun returns at once
+
+    sat.eval()
+    metrics = {"train_episodes": float(len(train_ids)), "heldout_episodes": float(len(held_ids))}
+    if len(held_ids):
+        held_set = SkillAlignmentSamples([episodes[i] for i in held_ids])
+        metrics |= evaluate_sat(sat, held_set, train_set.z.mean(axis=0), seed, prototypes)
+    return sat, curve, metrics
+
+
+@torch.no_grad()
+def evaluate_sat(
+    sat: SkillAlignmentTransformer,
+    samples: SkillAlignmentSamples,
+    train_mean_z: np.ndarray,
+    seed: int,
+    prototypes: np.ndarray | None = None,
+) -> dict[str, float]:
+    """MSE and mean cosine similarity to the true z_t over every step of the given episodes, the MSE
+    of always predicting the training mean (the bar to beat), and with prototypes the share of
+    steps whose predicted and true z have the same nearest prototype (cosine)."""
+    device = next(sat.parameters()).device
+    skill_tokens = samples.draw_skill_tokens(sat.params.tokens, np.random.default_rng(seed))
+    predictions = []
+    for start in range(0, len(samples), EVAL_BATCH):
+        indices = np.arange(start, min(start + EVAL_BATCH, len(samples)))
+        batch = to_torch(samples.batch(indices, skill_tokens), device)
+        predictions.append(sat.predict(batch["obs"], batch["skill_tokens"]).cpu())
+    predicted = torch.cat(predictions)
+    target = torch.from_numpy(samples.z)
+    metrics = {
+        "mse": F.mse_loss(predicted, target).item(),
+        "mean_baseline_mse": F.mse_loss(torch.from_numpy(train_mean_z).expand_as(target), target).item(),
+        "cosine": F.cosine_similarity(predicted, target, dim=-1).mean().item(),
+    }
+    if prototypes is not None:
+        unit_prototypes = F.normalize(torch.as_tensor(prototypes, dtype=torch.float32), dim=-1)
+        nearest_predicted = (F.normalize(predicted, dim=-1) @ unit_prototypes.T).argmax(dim=-1)
+        nearest_target = (F.normalize(target, dim=-1) @ unit_prototypes.T).argmax(dim=-1)
+        metrics["prototype_match"] = (nearest_predicted == nearest_target).float().mean().item()
+    return metrics
+
+
+def save_sat(path: Path, sat: SkillAlignmentTransformer) -> None:
+    save_checkpoint(Path(path), {"config": sat.config(), "model": sat.state_dict()})
+
+
+def load_sat(path: Path, device: torch.device | str = "cpu") -> SkillAlignmentTransformer:
+    state = load_checkpoint(Path(path))
+    sat = SkillAlignmentTransformer.from_config(state["config"])
+    sat.load_state_dict(state["model"])
+    return sat.to(device).eval()

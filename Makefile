@@ -28,5 +28,14 @@ bench: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check xskill tests bench
 
+# docs/viz.png: the recording of runs/latest in Rerun's web viewer, in headless Chromium (Debian's
+# package driven by Playwright for Python; no browser download).
+RRD ?= runs/latest/viz.rrd
+screenshot: $(STAMP)
+	test -x /usr/bin/chromium || (apt-get update && apt-get install -y chromium)
+	$(BIN)/python -c "import playwright" 2>/dev/null || $(BIN)/python -m pip install --quiet playwright
+	test -f $(RRD) || $(BIN)/xskill viz --run latest --save $(RRD)
+	$(BIN)/python bench/screenshot.py $(RRD) --out docs/viz.png
+
 clean-venv:
 	rm -rf $(VENV)

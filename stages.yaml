@@ -8,11 +8,18 @@
 #   options  (optional) command-line options of its own command, each setting a profile key
 # A stage reruns when its command, upstream fingerprints, input contents, params or code change.
 stages:
+  collect:
+    help: Scripted-teleoperator demonstrations in the simulated Franka kitchen, written as MCAP teleop logs.
+    module: xskill.stages.collect
+    when: collect.enabled
+    params: [seed, sim, collect]
+    outs: [logs, report.md, attempts.parquet]
   ingest:
-    help: Teleop logs (MCAP) and videos -> per-embodiment episode stores (Zarr) and the episodes table.
+    help: Teleop logs (MCAP) and videos -> per-embodiment episode stores (Zarr) and the episodes table; simulated logs are also re-rendered as the sphere agent.
     module: xskill.stages.ingest
+    deps: [collect]
     inputs: [ingest.teleop, ingest.videos]
-    params: [sim.camera, ingest]
+    params: [collect.enabled, sim.render_size, sim.camera, ingest]
     outs: [robot.zarr, human.zarr, episodes.parquet, report.md]
     options:
       teleop: {param: ingest.teleop, kind: paths, help: ".mcap teleop logs or folders of them (replaces the profile's list)"}
@@ -25,3 +32,33 @@ stages:
     deps: [ingest]
     params: [seed, augment]
     outs: [robot.zarr, human.zarr, stats.json, preview.png]
+  skill-embed:
+    help: Learn the skill space shared by both embodiments (skill encoder + prototypes), then embed every frame as z.
+    module: xskill.stages.skill_embed
+    deps: [ingest, augment]
+    params: [seed, engine.device, augment, skill]
+    outs: [model.pt, curves.parquet, robot.zarr, human.zarr, untrained]
+  prototype-cluster:
+    help: Prototype of every frame, prototype usage, and how well the skill space aligns the embodiments.
+    module: xskill.stages.prototype_cluster
+    deps: [ingest, augment, skill-embed]
+    params: [seed, augment.crop, skill]
+    outs: [assignments.parquet, usage.json, metrics.json, summary.md]
+  sat-train:
+    help: Skill Alignment Transformer (predicts the skill to execute from a demonstration's skill list and the robot's state).
+    module: xskill.stages.sat_train
+    deps: [ingest, augment, skill-embed]
+    params: [seed, engine.device, augment.crop, sat]
+    outs: [sat.pt, curves.parquet, metrics.json]
+  policy-train:
+    help: Skill-conditioned diffusion policy, trained on the robot episodes with their own z.
+    module: xskill.stages.policy_train
+    deps: [ingest, augment, skill-embed]
+    params: [seed, engine.device, augment.crop, policy]
+    outs: [policy.pt, curves.parquet]
+  evaluate:
+    help: Rollouts in the kitchen prompted by unseen task orders (same embodiment, other embodiment at each speed, and controls); results table.
+    module: xskill.stages.evaluate
+    deps: [ingest, augment, skill-embed, sat-train, policy-train]
+    params: [seed, sim, augment, skill, policy.obs, eval]
+    outs: [rollouts.parquet, rollouts.zarr, results.json, results.md]

@@ -1,5 +1,38 @@
-# tiny: every stage end to end in minutes on a 2-core CPU. Small data, few iterations: it proves
-# the pipeline works, not that the method does (use `kitchen` for a result).
+# tiny: every stage end to end in minutes on a 2-core CPU. A dozen demonstrations, small models,
+# few iterations: it proves the pipeline works, not that the method does (see `kitchen`).
 seed: 0
 engine:
   workers: 2
+sim:
+  render_size: 96
+collect:
+  train_episodes: 12
+  prompt_episodes: 2
+augment:
+  size: 72
+  crop: 64
+  preview_clips: 4
+skill:
+  frames_per_video: 32
+  width: 64
+  layers: 2
+  ff: 128
+  prototypes: 128  # more prototypes than width: a small encoder otherwise collapses to one z
+  freeze_prototypes_iters: 1
+  batch_videos: 6
+  iterations: 8
+  embed_batch: 64
+sat:
+  tokens: 32
+  layers: 2
+  ff: 128
+  epochs: 8
+  batch: 128
+policy:
+  obs: state
+  down_dims: [64, 128, 256]
+  epochs: 8
+  batch: 128
+  warmup_steps: 20
+eval:
+  rollouts: 2

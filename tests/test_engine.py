@@ -63,8 +63,11 @@ def toy(tmp_path, monkeypatch):
     return tmp_path
 
 
+BASE = ["augment.size=124", "sim.render_size=128"]  # fixed values, whatever the tiny profile says
+
+
 def pipeline(toy, *overrides):
-    profile = load_profile("tiny", list(overrides))
+    profile = load_profile("tiny", [*BASE, *overrides])
     return Pipeline(toy / "runs" / "r", profile, console=Console(quiet=True), stages=load_stages(toy / "stages.yaml"))
 
 
@@ -118,7 +121,7 @@ def test_sigkill_mid_stage_leaves_last_good_output(toy):
         from xskill.engine.pipeline import Pipeline
         from xskill.engine.stages import load_stages
         from pathlib import Path
-        p = Pipeline(Path({str(toy / 'runs/r')!r}), load_profile("tiny", ["sim.render_size=32"]),
+        p = Pipeline(Path({str(toy / 'runs/r')!r}), load_profile("tiny", {BASE!r} + ["sim.render_size=32"]),
                      console=Console(quiet=True), stages=load_stages(Path({str(toy / 'stages.yaml')!r})))
         p.run()
     """)

@@ -3,7 +3,6 @@
 import time
 
 import cv2
-
 import numpy as np
 import torch
 from conftest import TEST_PROFILES, write_log
@@ -12,9 +11,9 @@ from typer.testing import CliRunner
 from xskill.cli import app
 from xskill.config import load_profile
 from xskill.data.augment import ClipAugmenter
+from xskill.data.frames import resample_indices, speed_up
 from xskill.io.episode_store import EpisodeStore
 from xskill.io.tables import read_episodes
-from xskill.stages.augment import resample_indices
 
 PROFILE = str(TEST_PROFILES / "io.yaml")
 runner = CliRunner()
@@ -26,7 +25,7 @@ def xskill(*args):
 
 def test_ingest_augment_end_to_end(data_dir, tmp_path):
     runs = str(tmp_path / "runs")
-    common = ["--profile", PROFILE, "--runs-dir", runs, "--run", "e2e", "--set"]
+    common = ["--profile", PROFILE, "--runs-dir", runs, "--run", "e2e", "--until", "prototype-cluster", "--set"]
     sources = [f"ingest.teleop=[{data_dir / 'logs'}]", "--set", f"ingest.videos=[{data_dir / 'videos'}]"]
     result = xskill("run", *common, *sources)
     assert result.exit_code == 0, result.output
@@ -48,7 +47,7 @@ def test_ingest_augment_end_to_end(data_dir, tmp_path):
     assert again.exit_code == 0 and again.output.count("skipped, up to date") == 4
     assert time.time() - started < 10
 
-    status = xskill("status", *common, *sources, "--set", "augment.size=56")
+    status = xskill("status", *[a for a in common if a not in ("--until", "prototype-cluster")], *sources, "--set", "augment.size=56")
     assert "augment" in status.output and "augment.size: 48 -> 56" in status.output
     assert status.output.count("up to date") == 1  # ingest; augment and what reads it are stale
     assert status.output.count("upstream 'augment' changed") == 2
@@ -103,3 +102,9 @@ def test_resample_indices():
     idx = resample_indices(stamps, 10.0)
     np.testing.assert_array_equal(idx, np.arange(0, 30, 3))
     np.testing.assert_array_equal(resample_indices(stamps, None), np.arange(30))
+
+
+def test_speed_up_keeps_one_frame_in_one_and_a_half():
+    np.testing.assert_array_equal(speed_up(6, 1.5), [0, 1, 3, 4])
+    np.testing.assert_array_equal(speed_up(5, 1.0), np.arange(5))
+    assert len(speed_up(280, 1.5)) == 187

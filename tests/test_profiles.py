@@ -26,8 +26,8 @@ def test_wrong_type_names_path_and_type(tmp_path):
 
 def test_set_goes_through_the_same_validation():
     assert load_profile("tiny", ["augment.size=160"]).augment.size == 160
-    with pytest.raises(ProfileError, match=r"augment.crop \(112\) must not exceed augment.size \(100\)"):
-        load_profile("tiny", ["augment.size=100"])
+    with pytest.raises(ProfileError, match=r"augment.crop \(64\) must not exceed augment.size \(50\)"):
+        load_profile("tiny", ["augment.size=50"])
     with pytest.raises(ProfileError, match=r"unknown key 'augment\.szie' \(did you mean 'augment\.size'\?\)"):
         load_profile("tiny", ["augment.szie=64"])
     with pytest.raises(ProfileError, match=r"'augment\.crop'.*valid integer"):

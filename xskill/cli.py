@@ -25,7 +25,8 @@ from xskill.engine.runs import (
     run_lock,
     save_profile,
 )
-from xskill.engine.stages import StageSpec, StagesError, load_stages
+from xskill.engine.stages import StagesError, StageSpec, load_stages
+from xskill.eval.results import ablation_table
 from xskill.io.teleop_log import TeleopLogError
 
 console = Console(stderr=True, soft_wrap=True)  # long paths stay whole and greppable
@@ -144,6 +145,75 @@ def runs_command(runs_dir: RunsDirOpt = None):
         last = max(stages.items(), key=lambda kv: kv[1]["started"], default=(None, {}))
         table.add_row(run_dir.name, str(len(stages)), last[0] or "-", last[1].get("started", "-"))
     Console().print(table)
+
+
+@app.command("viz")
+@guarded
+def viz_command(
+    run: Annotated[str, typer.Option("--run", "-r", help="run name under runs/, or 'latest'")] = "latest",
+    show: Annotated[str | None, typer.Option(help="views, comma-separated: embeddings,episodes,rollouts,training [default: all]")] = None,
+    episodes: Annotated[str | None, typer.Option(help="episode ids, comma-separated [default: a few train and prompt episodes]")] = None,
+    save: Annotated[Path | None, typer.Option(help="where to write the recording [default: runs/<run>/viz.rrd]")] = None,
+    spawn: Annotated[bool, typer.Option(help="open the recording in the native Rerun viewer")] = False,
+    serve: Annotated[bool, typer.Option(help="serve it to a browser (web viewer + gRPC, on 127.0.0.1 only) until Ctrl-C")] = False,
+    port: Annotated[int, typer.Option(help="web viewer port for --serve; gRPC uses the next one")] = 9090,
+    runs_dir: RunsDirOpt = None,
+):
+    """Look at a run in Rerun: skill space, episodes side by side, rollouts and training curves."""
+    from xskill.viz import recording, viewer  # rerun loads only for this command
+
+    def items(text: str | None) -> list[str] | None:
+        return None if text is None else [part.strip() for part in text.split(",") if part.strip()]
+
+    run_dir = resolve_run(runs_dir or default_runs_root(), run, run)
+    report = recording.write_recording(run_dir, save or run_dir / "viz.rrd", items(show), items(episodes))
+    for warning in report.warnings:
+        console.print(f"[yellow]warning:[/] {warning}")
+    console.print(f"[bold]recording:[/] {report.path} ({report.path.stat().st_size / 1e6:.2f} MB); open it with: rerun {report.path}")
+    if spawn:
+        viewer.spawn_viewer(report.path)
+    if serve:
+        server = viewer.serve(report.path, port, port + 1)
+        console.print(f"[bold]serving:[/] {viewer.web_url(port, port + 1)} (Ctrl-C stops)")
+        viewer.serve_until_stopped(server)
+
+
+@app.command("ablate")
+@guarded
+def ablate_command(
+    param: Annotated[str, typer.Argument(help="profile key to vary, e.g. skill.prototypes")],
+    values: Annotated[list[str], typer.Argument(help="its values, e.g. 32 128 256 512")],
+    profile: ProfileOpt = None,
+    run: Annotated[str | None, typer.Option("--run", "-r", help="base name of the sibling runs [default: the profile's name]")] = None,
+    set: SetOpt = None,
+    verbose: VerboseOpt = False,
+    runs_dir: RunsDirOpt = None,
+    wait: WaitOpt = False,
+):
+    """Run the pipeline once per value as sibling runs <run>-<param>-<value>; stages a value does
+    not affect are computed once and shared (hard links). Writes the ablation table."""
+    root = runs_dir or default_runs_root()
+    base = load_profile(profile or DEFAULT_PROFILE, list(set or []))
+    base_name = run or base.name
+    done: list[Path] = [root / base_name] if (root / base_name).is_dir() else []
+    variants = []
+    for value in values:
+        name = f"{base_name}-{param}-{value}".replace("/", "_")
+        pipeline = open_pipeline(profile, name, [*(set or []), f"{param}={value}"], verbose, runs_dir)
+        with run_lock(pipeline.run_dir, wait=wait):
+            for sibling in done:
+                shared = pipeline.adopt(sibling)
+                if shared:
+                    console.print(f"{name}: sharing {', '.join(shared)} with {sibling.name}")
+        execute(pipeline, wait)
+        done.append(pipeline.run_dir)
+        results = pipeline.run_dir / "evaluate" / "results.json"
+        variants.append((value, json.loads(results.read_text()) if results.exists() else None))
+    table = ablation_table(param, variants, base.eval.speeds)
+    path = root / f"{base_name}-ablate-{param}.md"
+    path.write_text(table)
+    Console().print(table)
+    console.print(f"[bold]table:[/] {path}")
 
 
 def _stage_command(spec: StageSpec):

@@ -164,8 +164,10 @@ class PolicyParams(Section):
 class EvalParams(Section):
     rollouts: int = Field(50, ge=1, description="rollouts per prompt and condition")
     max_steps: int = Field(280, ge=1)
-    obs_noise: float = Field(0.01, ge=0)
-    speeds: list[float] = [1.0, 1.5]
+    obs_noise: float = Field(0.01, ge=0, description="std of the noise on observed joint and object positions")
+    speeds: list[float] = Field([1.0, 1.5], description="playback speeds of the other embodiment's prompt")
+    seed: int = Field(0, ge=0, description="rollout r uses seed + r (the paper: seeds 0-49)")
+    record_frames: int = Field(1, ge=0, description="rollouts per condition and prompt rendered for the viewer")
 
 
 class Profile(Section):

@@ -41,6 +41,17 @@ def progress_bar(transient: bool = False) -> Progress:
     )
 
 
+def training_progress(bar: Progress, desc: str):
+    """A training loop's progress callback drawing on `bar`, with the step's losses."""
+    task = bar.add_task(desc, total=None, status="")
+
+    def update(step: int, total: int, row: dict) -> None:
+        losses = " ".join(f"{k} {v:.4g}" for k, v in row.items() if k in ("loss", "swav", "tcn"))
+        bar.update(task, completed=step, total=total, status=losses)
+
+    return update
+
+
 def _init_worker() -> None:
     # One BLAS/torch thread per worker process: the pool already uses every core.
     os.environ["OMP_NUM_THREADS"] = "1"

@@ -117,6 +117,29 @@ class Pipeline:
         lock = read_lock(self.run_dir)
         return [self.state(name, lock) for name in self.stages]
 
+    def adopt(self, other_run: Path) -> list[str]:
+        """Share another run's committed outputs for every stage whose fingerprint is the same
+        here (hard links, no copy): sibling runs of an ablation compute each stage once."""
+        theirs = read_lock(other_run)["stages"]
+        mine = read_lock(self.run_dir)
+        adopted = []
+        for name in self.stages:
+            current = self.components(name)
+            entry = theirs.get(name)
+            if current is None or entry is None or entry["fingerprint"] != current.fingerprint():
+                continue
+            if self.state(name, mine).status == "up to date" or not (other_run / name).is_dir():
+                continue
+            tmp = self.run_dir / ".tmp" / f"{name}-adopted-{os.getpid()}"
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copytree(other_run / name, tmp, copy_function=os.link)
+            self._commit(name, tmp)
+            mine["stages"][name] = {**entry, "adopted_from": str(other_run)}
+            write_lock(self.run_dir, mine)
+            adopted.append(name)
+        return adopted
+
     # -- running -------------------------------------------------------------------------------
     def plan(self, until: str | None = None, only: str | None = None) -> list[str]:
         names = list(self.stages)

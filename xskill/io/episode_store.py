@@ -20,6 +20,7 @@ import zarr
 from zarr.codecs import ZstdCodec
 
 FORMAT_VERSION = 1
+FLUSH_BYTES = 64 << 20
 
 
 class EpisodeStore:
@@ -80,16 +81,16 @@ class EpisodeStore:
         return len(self._ends) - 1
 
     def _flush(self, final: bool) -> None:
+        """Write buffered frames in blocks of whole chunks once a key holds FLUSH_BYTES (or at
+        close): few large appends, and no chunk is ever compressed twice."""
         for key, parts in self._pending.items():
-            if not parts:
+            pending = sum(p.nbytes for p in parts)
+            if not parts or (not final and pending < FLUSH_BYTES):
                 continue
             block = np.concatenate(parts) if len(parts) > 1 else parts[0]
             arr = self.group[f"data/{key}"]
-            chunk = arr.chunks[0]
-            # Write whole chunks only (until the end), so no chunk is compressed twice.
-            keep = 0 if final else (arr.shape[0] + len(block)) % chunk
-            keep = min(keep, len(block))
-            if len(block) - keep > 0:
+            keep = 0 if final else min((arr.shape[0] + len(block)) % arr.chunks[0], len(block))
+            if len(block) > keep:
                 arr.append(block[: len(block) - keep])
             self._pending[key] = [block[len(block) - keep :]] if keep else []
 

@@ -177,9 +177,12 @@ def read_teleop_log(path: Path, topics: TopicMap = TopicMap()) -> TeleopEpisode:
                 if record.name == "episode":
                     metadata = {k: _meta_value(v) for k, v in record.metadata.items()}
             f.seek(0)
-            for schema, channel, message in make_reader(f).iter_messages(topics=list(by_topic)):
+            # File order, not a merged time order: each stream is sorted by time below, which is cheaper.
+            for schema, channel, message in make_reader(f).iter_messages(topics=list(by_topic), log_time_order=False):
                 stream = by_topic[channel.topic]
                 streams[stream].append((message.log_time, _decode(path, stream, channel.topic, schema, message.data)))
+        for messages in streams.values():
+            messages.sort(key=lambda m: m[0])
     except TeleopLogError:
         raise
     except (McapError, EOFError, OSError) as exc:

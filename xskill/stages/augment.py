@@ -17,30 +17,11 @@ import torch
 
 from xskill.config import AugmentParams
 from xskill.data.augment import IMAGENET_MEAN, IMAGENET_STD, ClipAugmenter
+from xskill.data.frames import resample_indices, square_resize
 from xskill.engine.pipeline import StageContext
 from xskill.io.episode_store import EpisodeStore
 
 EMBODIMENTS = ("robot", "human")
-
-
-def resample_indices(timestamps: np.ndarray, fps: float | None) -> np.ndarray:
-    """Source frame shown at each tick of the target clock (the latest frame not after it)."""
-    if fps is None or len(timestamps) < 2:
-        return np.arange(len(timestamps))
-    ticks = np.arange(timestamps[0], timestamps[-1] + 1e-9, 1.0 / fps)
-    return np.clip(np.searchsorted(timestamps, ticks + 1e-9, side="right") - 1, 0, len(timestamps) - 1)
-
-
-def square_resize(frames: np.ndarray, size: int) -> np.ndarray:
-    """Shorter side -> size, then centre crop to size x size."""
-    h, w = frames.shape[1:3]
-    scale = size / min(h, w)
-    nh, nw = max(size, round(h * scale)), max(size, round(w * scale))
-    top, left = (nh - size) // 2, (nw - size) // 2
-    out = np.empty((len(frames), size, size, 3), np.uint8)
-    for i, frame in enumerate(frames):
-        out[i] = cv2.resize(frame, (nw, nh), interpolation=cv2.INTER_AREA)[top : top + size, left : left + size]
-    return out
 
 
 def low_dim_stats(store: EpisodeStore) -> dict:

@@ -14,13 +14,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from xskill.config import IngestParams
+from xskill.config import CameraParams, IngestParams
 from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.io.episode_store import EpisodeStore
 from xskill.io.files import find_files, sha256_file
 from xskill.io.tables import EpisodeRecord, write_episodes
-from xskill.io.teleop_log import TeleopLogError, read_teleop_log
-from xskill.io.video import VIDEO_SUFFIXES, VideoError, fit_max_side, read_video
+from xskill.io.teleop_log import TeleopEpisode, TeleopLogError, read_teleop_log
+from xskill.io.video import VIDEO_SUFFIXES, VideoError, fit_max_side, read_video, write_video
 
 ROBOT, HUMAN = "robot", "human"
 
@@ -33,15 +33,15 @@ class LoadedEpisode:
     record: EpisodeRecord
 
 
-def load_teleop(job: tuple[Path, IngestParams]) -> LoadedEpisode:
-    path, params = job
+def load_teleop(job: tuple[Path, IngestParams, SphereJob | None]) -> LoadedEpisode:
+    path, params, sphere = job
     log = read_teleop_log(path, params.topics)
     frames = []
     for step, data in enumerate(log.images):
-        frame = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        frame = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR_RGB)
         if frame is None:
             raise TeleopLogError(f"{path}: image message at step {step} on '{params.topics.image}' does not decode")
-        frames.append(fit_max_side(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB), params.max_resolution))
+        frames.append(fit_max_side(frame, params.max_resolution))
     if len({f.shape for f in frames}) != 1:
         raise TeleopLogError(f"{path}: image size changes within the episode")
     arrays = {
@@ -67,11 +67,45 @@ def load_teleop(job: tuple[Path, IngestParams]) -> LoadedEpisode:
         task_ends=ends,
         split=str(meta.get("split", "train")),
     )
+    if sphere is not None and log.sim_state is not None:
+        render_sphere_video(log, record, sphere)
     return LoadedEpisode(arrays, record)
 
 
+@dataclass(frozen=True)
+class SphereJob:
+    """Re-render a simulated log as the sphere agent into `folder` (MP4 + sidecar)."""
+
+    folder: Path
+    size: int
+    camera: CameraParams
+
+
+_SPHERE_RENDERERS: dict[tuple, object] = {}
+
+
+def render_sphere_video(log: TeleopEpisode, record: EpisodeRecord, job: SphereJob) -> Path:
+    """The other embodiment of the same episode: the log's simulator states replayed with the arm
+    hidden and a sphere at the gripper, written as a video so it takes the real-video path."""
+    from xskill.sim.render import SceneRenderer
+    from xskill.sim.sphere import load_sphere_model
+
+    key = (job.size, job.camera)
+    if key not in _SPHERE_RENDERERS:  # one GL context per worker process
+        _SPHERE_RENDERERS[key] = SceneRenderer(load_sphere_model(), job.size, job.camera)
+    try:
+        frames = _SPHERE_RENDERERS[key].render_states(log.sim_state)
+    except ValueError as exc:
+        raise TeleopLogError(f"{log.path}: cannot replay its simulator state in the kitchen model: {exc}") from exc
+    path = job.folder / f"{record.id}.mp4"
+    sidecar = {"episode_id": record.id, "embodiment": HUMAN, "split": record.split,
+               "tasks": record.tasks, "task_ends": record.task_ends, "rendered_from": str(log.path)}
+    write_video(path, frames, log.fps, sidecar)
+    return path
+
+
 def load_video(job: tuple[Path, IngestParams]) -> LoadedEpisode:
-    path, params = job
+    path, params, _ = job
     video = read_video(path, params.max_resolution)
     side = video.sidecar
     tasks = [str(t) for t in side.get("tasks", [])]
@@ -122,7 +156,11 @@ class StoreWriter:
 
 
 def teleop_sources(ctx: StageContext) -> list[Path]:
-    return find_files(ctx.profile.ingest.teleop, {".mcap"})
+    """The profile's logs, plus the collect stage's when the simulation is on."""
+    paths = list(ctx.profile.ingest.teleop)
+    if ctx.profile.collect.enabled:
+        paths.append(ctx.upstream("collect") / "logs")
+    return find_files(paths, {".mcap"})
 
 
 def run(ctx: StageContext) -> dict:
@@ -138,9 +176,15 @@ def run(ctx: StageContext) -> dict:
     writer = StoreWriter(ctx.out)
     records: list[EpisodeRecord] = []
     rejected: list[tuple[str, str]] = []
-    jobs = [(load_teleop, [(p, params) for p in logs], "teleop logs"), (load_video, [(p, params) for p in videos], "videos")]
-    for loader, items, desc in jobs:
-        for (path, _), result in ctx.executor.map(loader, items, desc=f"ingest {desc}"):
+    sphere = None
+    if params.render_sphere:
+        sphere = SphereJob(ctx.out / "sphere_videos", ctx.profile.sim.render_size, ctx.profile.sim.camera)
+        sphere.folder.mkdir()
+    for loader, paths, desc in [(load_teleop, logs, "teleop logs"), (load_video, videos, "videos")]:
+        if loader is load_video and sphere is not None:  # the re-renders take the real-video path
+            paths = sorted(sphere.folder.glob("*.mp4")) + paths
+        items = [(p, params, sphere) for p in paths]
+        for (path, _, _), result in ctx.executor.map(loader, items, desc=f"ingest {desc}"):
             if not isinstance(result, BaseException):
                 try:
                     result.record.index = writer.add(result)

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+# A training loop reports each step: (step, total_steps, the step's curve row).
+Progress = Callable[[int, int, dict], None]
 
 
 class CurveLog:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -26,10 +26,9 @@ from xskill.config import PolicyParams
 from xskill.data.windows import Episode, PolicyWindows, shuffled_batches, to_torch
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
 from xskill.train.checkpoint import load_checkpoint, save_checkpoint
-from xskill.train.curves import CurveLog
+from xskill.train.curves import CurveLog, Progress
 
 CHECKPOINT_NAME = "checkpoint.pt"
-Progress = Callable[[int, int, float], None]  # (step, total_steps, loss)
 
 
 def train_policy(
@@ -103,7 +102,7 @@ def train_policy(
             step += 1
             curve.add(step, epoch=epoch, loss=loss.item(), lr=lr)
             if progress is not None:
-                progress(step, total_steps, loss.item())
+                progress(step, total_steps, curve.rows[-1])
             if step % params.checkpoint_every == 0:
                 save()
     if step != resumed_step and step % params.checkpoint_every != 0:

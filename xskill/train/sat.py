@@ -10,7 +10,7 @@ split would measure memorisation. Checkpoint and resume work as in the policy lo
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -21,11 +21,10 @@ from xskill.config import SatParams
 from xskill.data.windows import Episode, SkillAlignmentSamples, shuffled_batches, to_torch
 from xskill.models.sat import SkillAlignmentTransformer
 from xskill.train.checkpoint import load_checkpoint, save_checkpoint
-from xskill.train.curves import CurveLog
+from xskill.train.curves import CurveLog, Progress
 
 CHECKPOINT_NAME = "checkpoint.pt"
 EVAL_BATCH = 256
-Progress = Callable[[int, int, float], None]  # (step, total_steps, loss)
 
 
 def split_episodes(count: int, holdout_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -101,7 +100,7 @@ def train_sat(
             step += 1
             curve.add(step, epoch=epoch, loss=loss.item())
             if progress is not None:
-                progress(step, total_steps, loss.item())
+                progress(step, total_steps, curve.rows[-1])
             if step % params.checkpoint_every == 0:
                 save()
     if step != resumed_step and step % params.checkpoint_every != 0:

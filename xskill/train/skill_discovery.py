@@ -13,7 +13,6 @@ torch RNG states are checkpointed, so a resumed run repeats exactly what an unin
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -28,9 +27,7 @@ from xskill.models.prototypes import Prototypes, swapped_prediction_loss
 from xskill.models.skill_encoder import SkillEncoder, clip_offsets
 from xskill.models.tcn import tcn_loss
 from xskill.train.checkpoint import load_checkpoint, save_checkpoint
-from xskill.train.curves import CurveLog
-
-Progress = Callable[[int, int, dict[str, float]], None]
+from xskill.train.curves import CurveLog, Progress
 
 
 class SkillModel(nn.Module):

@@ -1,0 +1,202 @@
+"""evaluate: the robot performs task orders it never practised, prompted by one demonstration.
+
+For every prompt demonstration (a held-out order) and condition, `eval.rollouts` seeded rollouts
+of `eval.max_steps` control steps from the standard initial pose with observation noise:
+
+- same        the robot's own prompt video, through SAT
+- cross_x<s>  the other embodiment's (sphere / human) prompt video at speed s, through SAT; a
+              faster prompt is the video resampled to 1/s of its frames and re-embedded
+- oracle      control: no SAT, the robot prompt's own z at each step
+- zero        control: no SAT, z = 0 (no skill conditioning)
+
+Score: prompted sub-tasks completed in the prompted order (greedy) / number of sub-tasks.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+
+from xskill.config import Profile
+from xskill.data.frames import speed_up
+from xskill.data.sources import ArrayFrameSource
+from xskill.engine.pipeline import StageContext, StageFailed
+from xskill.eval.metrics import in_order_completed
+from xskill.eval.results import results_table
+from xskill.eval.rollout import ObservationSpec, rollout
+from xskill.io.episode_store import EpisodeStore
+from xskill.stages.inputs import augmented_stores, episodes_by_embodiment, z_at_control_steps
+from xskill.train.policy import load_policy
+from xskill.train.sat import load_sat
+from xskill.train.skill_discovery import embed_source, load_skill_model
+
+
+@dataclass(frozen=True)
+class RolloutJob:
+    condition: str
+    prompt_id: str
+    prompt_embodiment: str
+    prompted: tuple[str, ...]
+    seed: int
+    prompt_z: np.ndarray | None  # skill list given to SAT
+    z_schedule: np.ndarray | None  # per-step z when SAT is bypassed
+    record_frames: bool
+    models: tuple[Path, Path]  # policy, SAT
+    profile: Profile
+
+
+def condition_names(speeds: list[float]) -> list[str]:
+    return ["same"] + [f"cross_x{speed:g}" for speed in speeds] + ["oracle", "zero"]
+
+
+_MODELS: dict[tuple, tuple] = {}
+_ENVS: dict[tuple, object] = {}
+
+
+def run_rollout(job: RolloutJob) -> dict:
+    """One rollout in a worker; models and the env are loaded once per worker process."""
+    from xskill.sim.kitchen import KitchenEnv
+    from xskill.sim.render import SceneRenderer
+
+    if job.models not in _MODELS:
+        _MODELS[job.models] = (load_policy(job.models[0]), load_sat(job.models[1]))
+    policy, sat = _MODELS[job.models]
+    profile = job.profile
+    image_obs = profile.policy.obs == "image+proprio"
+    env_key = (profile.sim.render_size if image_obs else None, profile.sim.init_noise, profile.eval.obs_noise)
+    if env_key not in _ENVS:
+        _ENVS[env_key] = KitchenEnv(render_size=env_key[0], init_noise=env_key[1], obs_noise=env_key[2],
+                                    max_steps=profile.eval.max_steps)
+    spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
+    completed, record = rollout(_ENVS[env_key], policy, sat if job.prompt_z is not None else None, job.prompt_z,
+                                job.z_schedule, spec, job.seed, profile.eval.max_steps)
+    arrays = {
+        "qpos": np.asarray(record.qpos, np.float32),
+        "action": np.asarray(record.action, np.float32),
+        "z_pred": np.asarray(record.z_pred, np.float32),
+        "sim_state": np.asarray(record.sim_state),
+    }
+    reference = job.prompt_z if job.prompt_z is not None else job.z_schedule
+    steps = len(arrays["action"])
+    arrays["z_prompt"] = reference[np.minimum(np.arange(steps) * len(reference) // steps, len(reference) - 1)].astype(np.float32)
+    frames = None
+    if job.record_frames:
+        key = ("render", profile.sim.render_size)
+        if key not in _ENVS:
+            _ENVS[key] = SceneRenderer(_ENVS[env_key].model, profile.sim.render_size, profile.sim.camera)
+        frames = _ENVS[key].render_states(arrays["sim_state"])
+    matched = in_order_completed(job.prompted, completed)
+    row = {
+        "condition": job.condition, "prompt_id": job.prompt_id, "prompt_embodiment": job.prompt_embodiment,
+        "seed": job.seed, "prompted": list(job.prompted), "completed": completed,
+        "completion_steps": record.completion_steps, "score": matched / len(job.prompted),
+        "full_success": matched == len(job.prompted),
+    }
+    return {"row": row, "arrays": arrays, "frames": frames}
+
+
+def prompt_skills(ctx: StageContext) -> list[dict]:
+    """Per prompt demonstration: its task order and the z lists each condition gives SAT."""
+    profile = ctx.profile
+    records = episodes_by_embodiment(ctx)
+    stores = augmented_stores(ctx)
+    z_stores = {e: EpisodeStore.open(ctx.upstream("skill-embed") / f"{e}.zarr") for e in stores}
+    skill_model = load_skill_model(ctx.upstream("skill-embed") / "model.pt", torch.device("cpu"))
+    humans = {r.id: r for r in records["human"] if r.split == "prompt"}
+    prompts = []
+    for robot in (r for r in records["robot"] if r.split == "prompt"):
+        human = humans.get(robot.id)
+        if human is None:
+            raise StageFailed(f"evaluate: prompt {robot.id} has no video of the other embodiment")
+        source_index = stores["robot"].get_episode(robot.index, ["source_index"])["source_index"]
+        robot_z = z_stores["robot"].get_episode(robot.index)["z"]
+        entry = {"id": robot.id, "tasks": tuple(robot.tasks), "same": robot_z,
+                 "oracle": z_at_control_steps(robot_z, source_index, robot.length)}
+        for speed in profile.eval.speeds:
+            if speed == 1.0:
+                z = z_stores["human"].get_episode(human.index)["z"]
+            else:
+                frames = stores["human"].get_episode(human.index, ["image"])["image"]
+                source = ArrayFrameSource([frames[speed_up(len(frames), speed)]])
+                z = embed_source(skill_model, source, profile.skill, profile.augment, torch.device("cpu"))[0]
+            entry[f"cross_x{speed:g}"] = z
+        prompts.append(entry)
+    if not prompts:
+        raise StageFailed("evaluate: no prompt demonstrations (split 'prompt') in the episodes table")
+    return prompts
+
+
+def plan_jobs(ctx: StageContext, prompts: list[dict]) -> list[RolloutJob]:
+    profile = ctx.profile
+    models = (ctx.upstream("policy-train") / "policy.pt", ctx.upstream("sat-train") / "sat.pt")
+    jobs = []
+    for prompt in prompts:
+        for condition in condition_names(profile.eval.speeds):
+            for r in range(profile.eval.rollouts):
+                sat_input = prompt[condition] if condition not in ("oracle", "zero") else None
+                schedule = None
+                if condition == "oracle":
+                    schedule = prompt["oracle"]
+                elif condition == "zero":
+                    schedule = np.zeros_like(prompt["oracle"][:1])
+                jobs.append(RolloutJob(
+                    condition=condition, prompt_id=prompt["id"],
+                    prompt_embodiment="human" if condition.startswith("cross") else "robot",
+                    prompted=prompt["tasks"], seed=profile.eval.seed + r, prompt_z=sat_input, z_schedule=schedule,
+                    record_frames=r < profile.eval.record_frames, models=models, profile=profile,
+                ))
+    return jobs
+
+
+def run(ctx: StageContext) -> dict:
+    profile = ctx.profile
+    jobs = plan_jobs(ctx, prompt_skills(ctx))
+    rows = []
+    store = frames_store = None
+    for job, result in ctx.executor.map(run_rollout, jobs, desc="evaluate rollouts"):
+        if isinstance(result, BaseException):
+            raise StageFailed(f"evaluate: rollout {job.condition}/{job.prompt_id}/seed {job.seed} failed: {result!r}") from result
+        arrays, row = result["arrays"], result["row"]
+        if store is None:
+            features = {k: (v.shape[1:], str(v.dtype)) for k, v in arrays.items()}
+            store = EpisodeStore.create(ctx.out / "rollouts.zarr", features, fps=12.5)
+        row["rollout_id"] = len(rows)
+        row["index"] = store.add_episode(arrays)
+        row["frames_index"] = -1
+        if result["frames"] is not None:
+            if frames_store is None:
+                frames_store = EpisodeStore.create(ctx.out / "rollout_frames.zarr",
+                                                   {"image": (result["frames"].shape[1:], "uint8")}, fps=12.5)
+            row["frames_index"] = frames_store.add_episode({"image": result["frames"]})
+        rows.append(row)
+    store.close()
+    if frames_store is not None:
+        frames_store.close()
+    pq.write_table(pa.Table.from_pylist(rows), ctx.out / "rollouts.parquet")
+    summary = summarise(rows, condition_names(profile.eval.speeds))
+    (ctx.out / "results.json").write_text(json.dumps(summary, indent=1))
+    table = results_table(summary, profile)
+    (ctx.out / "results.md").write_text(table)
+    ctx.console.print(table)
+    return {c: round(100 * summary[c]["score"], 1) for c in summary}
+
+
+def summarise(rows: list[dict], conditions: list[str]) -> dict:
+    out = {}
+    for condition in conditions:
+        mine = [r for r in rows if r["condition"] == condition]
+        tasks = sorted({t for r in mine for t in r["prompted"]})
+        out[condition] = {
+            "rollouts": len(mine),
+            "score": float(np.mean([r["score"] for r in mine])),
+            "full_success": float(np.mean([r["full_success"] for r in mine])),
+            "per_task": {t: float(np.mean([t in r["completed"] for r in mine])) for t in tasks},
+        }
+    return out
+

@@ -1,0 +1,78 @@
+"""Reading upstream outputs that several stages share: the episodes table, the augmented frames,
+and ground-truth labels in the training frames' time base."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from xskill.data.frames import center_crop
+from xskill.engine.pipeline import StageContext
+from xskill.io.episode_store import EpisodeStore
+from xskill.io.tables import NO_TASK, EpisodeRecord, read_episodes, subtask_labels
+
+EMBODIMENTS = ("robot", "human")
+
+
+def episodes_by_embodiment(ctx: StageContext) -> dict[str, list[EpisodeRecord]]:
+    """Each embodiment's table rows, ordered as its episode store."""
+    table = read_episodes(ctx.upstream("ingest") / "episodes.parquet")
+    return {e: sorted((r for r in table if r.embodiment == e), key=lambda r: r.index) for e in EMBODIMENTS}
+
+
+def augmented_stores(ctx: StageContext) -> dict[str, EpisodeStore]:
+    return {e: EpisodeStore.open(ctx.upstream("augment") / f"{e}.zarr") for e in EMBODIMENTS}
+
+
+def task_vocabulary(records: list[EpisodeRecord]) -> list[str]:
+    """Every sub-task name seen, sorted: label k means vocabulary[k]; -1 means no known sub-task."""
+    return sorted({t for r in records for t in r.tasks})
+
+
+def training_frame_labels(record: EpisodeRecord, source_index: np.ndarray, vocabulary: list[str]) -> np.ndarray:
+    """Integer sub-task label of each augmented frame (mapped through its source frame)."""
+    names = subtask_labels(record)[source_index]
+    lookup = {name: k for k, name in enumerate(vocabulary)} | {NO_TASK: -1}
+    return np.array([lookup[n] for n in names], dtype=np.int64)
+
+
+def z_at_control_steps(z: np.ndarray, source_index: np.ndarray, length: int) -> np.ndarray:
+    """Skill vectors on the robot's control clock: each step takes the z of the latest training
+    frame at or before it (identity when both run at the same rate)."""
+    return z[z_index(source_index, length)]
+
+
+def robot_observations(episode: dict[str, np.ndarray], kind: str, image: np.ndarray | None) -> dict[str, np.ndarray]:
+    """What the robot may see: joint positions, plus the objects' state ('state', simulation) or the
+    camera ('image+proprio')."""
+    if kind == "image+proprio":
+        return {"image": image, "qpos": episode["qpos"].astype(np.float32)}
+    obs = {"qpos": episode["qpos"].astype(np.float32)}
+    if "sim_state" in episode:  # simulation: the objects' joint positions are part of the state
+        from xskill.sim.kitchen import OBJECT_QPOS
+
+        obs["object_qpos"] = episode["sim_state"][:, OBJECT_QPOS].astype(np.float32)
+    return obs
+
+
+def robot_episodes(ctx: StageContext, kind: str, split: str = "train") -> tuple[list[EpisodeRecord], list[dict]]:
+    """Robot episodes of a split as trainers take them: {"obs", "action", "z"} on the control clock."""
+    records = [r for r in episodes_by_embodiment(ctx)["robot"] if r.split == split]
+    ingest = EpisodeStore.open(ctx.upstream("ingest") / "robot.zarr")
+    augmented = augmented_stores(ctx)["robot"]
+    z_store = EpisodeStore.open(ctx.upstream("skill-embed") / "robot.zarr")
+    crop = ctx.profile.augment.crop
+    episodes = []
+    for record in records:
+        data = ingest.get_episode(record.index, [k for k in ("qpos", "action", "sim_state") if k in ingest.features])
+        aug = augmented.get_episode(record.index)
+        image = None
+        if kind == "image+proprio":
+            image = center_crop(aug["image"], crop)[z_index(aug["source_index"], record.length)]
+        z = z_at_control_steps(z_store.get_episode(record.index)["z"], aug["source_index"], record.length)
+        episodes.append({"obs": robot_observations(data, kind, image), "action": data["action"].astype(np.float32), "z": z})
+    return records, episodes
+
+
+def z_index(source_index: np.ndarray, length: int) -> np.ndarray:
+    """For each control step, the latest training frame whose source frame is not after it."""
+    return np.clip(np.searchsorted(source_index, np.arange(length), side="right") - 1, 0, len(source_index) - 1)

@@ -1,0 +1,38 @@
+"""sat-train: the Skill Alignment Transformer, which reads a demonstration's skill list and the
+robot's current state and says which skill to execute now.
+
+Trained on the robot training episodes (MSE to the episode's own z_t); a share of episodes is held
+out to report prediction error, cosine similarity and how often the predicted z falls on the
+target's prototype.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import torch
+
+from xskill.engine.executor import progress_bar, training_progress
+from xskill.engine.pipeline import StageContext, StageFailed
+from xskill.stages.inputs import robot_episodes
+from xskill.train.checkpoint import pick_device
+from xskill.train.sat import save_sat, train_sat
+from xskill.train.skill_discovery import load_skill_model
+
+
+def run(ctx: StageContext) -> dict:
+    profile = ctx.profile
+    _, episodes = robot_episodes(ctx, profile.sat.obs)
+    if len(episodes) < 2:
+        raise StageFailed("sat-train: needs at least two robot training episodes (one is held out)")
+    skill_model = load_skill_model(ctx.upstream("skill-embed") / "model.pt", torch.device("cpu"))
+    prototypes = skill_model.prototypes.weight.detach().numpy()
+    with progress_bar() as bar:
+        sat, curves, metrics = train_sat(episodes, profile.sat, ctx.work, pick_device(profile.engine.device), profile.seed,
+                                         training_progress(bar, "sat-train"), prototypes=prototypes)
+    save_sat(ctx.out / "sat.pt", sat)
+    curves.write(ctx.out / "curves.parquet")
+    (ctx.out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    shutil.rmtree(ctx.work, ignore_errors=True)
+    return {k: round(v, 4) if isinstance(v, float) else v for k, v in metrics.items()}

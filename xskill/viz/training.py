@@ -1,0 +1,51 @@
+"""Training curves of every stage that trained a model, as time series on the `step` timeline: one
+entity per stage and metric (`training/<stage>/<metric>`), split per value of a text column such as
+the embodiment of each skill-embed batch (`training/skill-embed/loss/robot`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+
+from xskill.viz.colors import EMBODIMENT_COLORS
+
+ROOT = "training"
+STEP = "step"
+COUNTERS = ("iteration", "epoch")  # other clocks of the same rows: extra timelines, not curves
+
+
+def metric_entity(stage: str, metric: str) -> str:
+    return f"{ROOT}/{stage}/{rr.escape_entity_path_part(metric)}"
+
+
+def curve_metrics(table: pa.Table) -> list[str]:
+    """The numeric columns that are curves (not one of the clocks)."""
+    return [f.name for f in table.schema if (pa.types.is_integer(f.type) or pa.types.is_floating(f.type))
+            and f.name not in (STEP, *COUNTERS)]
+
+
+def log_curves(rec: rr.RecordingStream, stage: str, table: pa.Table) -> None:
+    """Every curve of one stage, one batch per metric (and text-column value)."""
+    text = [f.name for f in table.schema if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)]
+    steps = table[STEP].to_numpy()
+    counters = {c: _as_float(table[c]) for c in COUNTERS if c in table.column_names}
+    groups = [tuple(row) for row in zip(*(table[c].to_pylist() for c in text), strict=True)] if text else [()] * len(steps)
+    for metric in curve_metrics(table):
+        values = _as_float(table[metric])
+        for group in dict.fromkeys(groups):
+            keep = np.array([g == group for g in groups]) & np.isfinite(values)
+            if not keep.any():
+                continue
+            entity = "/".join([metric_entity(stage, metric), *map(rr.escape_entity_path_part, map(str, group))])
+            color = EMBODIMENT_COLORS.get(group[0]) if group else None
+            rec.log(entity, rr.SeriesLines(names=" ".join(map(str, group)) or metric, colors=color), static=True)
+            indexes = [rr.TimeColumn(STEP, sequence=steps[keep])]
+            indexes += [rr.TimeColumn(c, sequence=v[keep].astype(np.int64)) for c, v in counters.items()
+                        if np.all(np.isfinite(v[keep])) and np.all(v[keep] % 1 == 0)]
+            rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values[keep]))
+
+
+def _as_float(column: pa.ChunkedArray) -> np.ndarray:
+    """Missing values (a metric logged only on some steps) become NaN."""
+    return np.array([np.nan if v is None else float(v) for v in column.to_pylist()])

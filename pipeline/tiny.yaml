@@ -19,8 +19,8 @@ skill:
   ff: 128
   prototypes: 128  # more prototypes than width: a small encoder otherwise collapses to one z
   freeze_prototypes_iters: 1
-  batch_videos: 6
-  iterations: 8
+  batch_videos: 4
+  iterations: 24  # ~150 steps: at lr 1e-4 the losses leave the collapsed level after ~50
   embed_batch: 64
 sat:
   tokens: 32

@@ -108,3 +108,13 @@ def test_speed_up_keeps_one_frame_in_one_and_a_half():
     np.testing.assert_array_equal(speed_up(6, 1.5), [0, 1, 3, 4])
     np.testing.assert_array_equal(speed_up(5, 1.0), np.arange(5))
     assert len(speed_up(280, 1.5)) == 187
+
+
+def test_sim_state_of_the_wrong_size_is_rejected_naming_the_log(data_dir, tmp_path):
+    """The test logs carry a 5-value simulator state: re-rendering them as the sphere agent must
+    fail for each log with the sizes, not crash the stage."""
+    result = xskill("ingest", "--profile", PROFILE, "--runs-dir", str(tmp_path / "runs"), "--run", "sphere",
+                    "--set", "ingest.render_sphere=true", "--teleop", str(data_dir / "logs"))
+    assert result.exit_code == 1
+    assert "robot0.mcap: cannot replay its simulator state in the kitchen model" in result.output
+    assert "3 bad input file(s)" in result.output

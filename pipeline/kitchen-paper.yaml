@@ -7,6 +7,9 @@ engine:
   device: auto
 sim:
   render_size: 384
+  # The scripted operator needs ~315 steps for four sub-tasks (the paper's human operators did
+  # them in 280): demonstrations and rollouts get 400 steps. See README, "Deviations".
+  max_steps: 400
 collect:
   train_episodes: 600
   prompt_episodes: 5
@@ -33,4 +36,5 @@ policy:
   batch: 128
   inference_steps: 16
 eval:
+  max_steps: 400
   rollouts: 50

@@ -6,6 +6,9 @@ engine:
   workers: 2
 sim:
   render_size: 128
+  # The scripted operator needs ~315 steps for four sub-tasks (the paper's human operators did
+  # them in 280): demonstrations and rollouts get 400 steps. See README, "Deviations".
+  max_steps: 400
 collect:
   train_episodes: 150
   prompt_episodes: 1
@@ -32,4 +35,5 @@ policy:
   epochs: 60
   batch: 256
 eval:
+  max_steps: 400
   rollouts: 50

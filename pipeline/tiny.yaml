@@ -5,6 +5,9 @@ engine:
   workers: 2
 sim:
   render_size: 96
+  # The scripted operator needs ~315 steps for four sub-tasks (the paper's human operators did
+  # them in 280): demonstrations and rollouts get 400 steps. See README, "Deviations".
+  max_steps: 400
 collect:
   train_episodes: 12
   prompt_episodes: 2
@@ -35,4 +38,5 @@ policy:
   batch: 128
   warmup_steps: 20
 eval:
+  max_steps: 400
   rollouts: 2

@@ -1,9 +1,10 @@
 """A scripted operator's motion primitives: closed-loop end-effector moves through IK.
 
 Each primitive is a generator yielding one `Command` per control step. The operator keeps a
-reference pose that advances smoothly towards the goal; the joint target sent each step is the
-IK solution for that reference plus a correction for the measured end-effector error, so
-contacts and servo lag are pushed through instead of ignored.
+reference pose that advances towards the goal no faster than the damped joints follow; the
+joint target sent each step is the IK solution for that reference (in free space corrected by
+the measured end-effector error), leading by the velocity the joint damping absorbs. Free-space
+transits swing in joint space after a collision check against the kitchen as it stands.
 """
 
 import math
@@ -23,8 +24,8 @@ ANGULAR_SPEED = 1.5  # rad/s of the reference orientation
 FEEDBACK_GAIN = 0.6  # share of the measured position error added to the next target
 MAX_FEEDBACK = 0.02  # m
 MIN_PACE = 0.2  # the reference always creeps on: a blocked hand is caught as "stuck", not frozen
-MAX_PUSH_LEAD = 0.06  # m
-REANCHOR_DISTANCE = 0.02  # m
+MAX_PUSH_LEAD = 0.06  # m a push's reference may run ahead of the hand
+REANCHOR_DISTANCE = 0.02  # m of lag beyond which a new move starts from the measured hand
 # With the damping lead in the command, a grasped handle's lag is the pull force (arm
 # stiffness times lag): capped to what the fingers' friction holds.
 GRASP_MAX_LAG = 0.02
@@ -32,18 +33,20 @@ MAX_LAG = 0.04  # m of reference-to-hand distance at which a move's reference st
 # Null-space target of the IK: the middle of the shapes the arm takes at the kitchen's handles
 # (upper arm leaning left, elbow up), so redundant motion keeps one consistent arm shape.
 REST_POSTURE = np.array([-1.2, -1.1, 1.5, -2.2, 0.0, 1.7, 1.1])
-# Joint motion per control step the damped joints follow closely (0.6 rad/s shoulder and
-# elbow, 1.2 rad/s wrist); the reference is slowed where the IK asks for more.
+# Joint motion per control step the damped joints follow closely (0.8 rad/s shoulder and
+# elbow, 1.5 rad/s wrist); a Cartesian reference is slowed where the IK asks for more.
 JOINT_STEP_LIMIT = np.array([0.8, 0.8, 0.8, 0.8, 1.5, 1.5, 1.5]) * CONTROL_TIMESTEP
-# Hand position of the posture a transit passes through when the direct swing would hit
-# something: in front of the kitchen, clear of doors, knobs and the kettle.
-CLEAR_HAND_POSITION = np.array([-0.3, 0.3, 2.15])
+# Hand poses (position, pitch) of the postures a transit may pass through when the direct
+# swing would hit something: out in front of the kitchen, clear of doors, knobs and kettle;
+# one central, one low on the left before the microwave.
+CLEAR_HANDS = ((np.array([-0.3, 0.3, 2.15]), 0.0), (np.array([-0.58, 0.2, 1.95]), -0.6))
 # Free-space swings run the joints at their limit (0.87 rad/s at full torque for joints 1-4):
 # a lag there costs nothing, the next approach starts from the measured hand.
 TRANSIT_JOINT_STEP = np.array([0.9, 0.9, 0.9, 0.9, 1.8, 1.8, 1.8]) * CONTROL_TIMESTEP
+ARRIVAL_TOLERANCE = 0.012  # m
 PLAN_STEPS = 12  # straight-line steps of a transit's posture planning
 SWEEP_SAMPLES = 10  # postures checked per joint-space segment
-SWEEP_CLEARANCE = 0.01  # m
+SWEEP_CLEARANCE = 0.005  # m
 FRONT_Y = 0.30  # transits cross in front of this plane: open doors stand out up to y ~0.33
 
 # Gripper pointing forward (+y) with horizontal fingers: the arm's pose at the standard start.
@@ -114,7 +117,6 @@ class Operator:
     """Drives a KitchenEnv's arm with closed-loop Cartesian primitives."""
 
     def __init__(self, env: KitchenEnv, rng: np.random.Generator, variation: TeleopVariation):
-        self.env = env
         self.model = env.model
         self.data = env.data
         self.rng = rng
@@ -130,7 +132,8 @@ class Operator:
         self.reference_position, self.reference_rotation = self.ee_pose()
         self.exit_offset = np.zeros(3)  # how the next transit leaves the object just handled
         self.motions = 0
-        self._clear_posture = self.ik.solve(REST_POSTURE, CLEAR_HAND_POSITION, FORWARD, iterations=60)
+        self._clear_postures = [self.ik.solve(REST_POSTURE, hand, gripper_rotation(pitch=pitch), iterations=80)
+                                for hand, pitch in CLEAR_HANDS]
         self._probe = mujoco.MjData(self.model)  # scratch state for collision checks
         self._robot_bodies = {body for body in range(self.model.nbody) if is_robot_body(self.model, body)}
         self._ee_site = self.model.site(END_EFFECTOR_SITE).id
@@ -165,9 +168,10 @@ class Operator:
         return float(self.rng.uniform(low, high))
 
     # --- primitives ----------------------------------------------------------------------
-    def move(self, phase: str, waypoints: Sequence[np.ndarray], rotation: np.ndarray,
-             speed: float, tolerance: float = 0.01, max_settle: int = 12) -> Iterator[Command]:
-        """Glide the reference through `waypoints` (polyline) while turning to `rotation`."""
+    def move(self, phase: str, waypoints: Sequence[np.ndarray], rotation: np.ndarray, speed: float,
+             tolerance: float = 0.01, max_settle: int = 12, joint_step: np.ndarray = JOINT_STEP_LIMIT) -> Iterator[Command]:
+        """Glide the reference through `waypoints` (polyline) while turning to `rotation`,
+        no joint moving more than `joint_step` per step."""
         self.motions += 1
         if np.linalg.norm(self.reference_position - self.ee_position()) > REANCHOR_DISTANCE:
             # Blocked by a contact (e.g. a switch at its end stop): start from the hand.
@@ -185,7 +189,7 @@ class Operator:
             wanted = min(1.0, progress + self._pace() / steps)
             fraction = ease(wanted)
             taken = self._step_reference(point_along(points, lengths, fraction * total),
-                                         slerp(start_rotation, rotation, fraction))
+                                         slerp(start_rotation, rotation, fraction), joint_step=joint_step)
             progress += (wanted - progress) * taken
             # Progress is along the path (a detour first moves away from the goal).
             yield self.command(phase, (1.0 - ease(progress)) * total + self._lag())
@@ -198,12 +202,12 @@ class Operator:
 
     def follow(self, phase: str, goal: Callable[[], tuple[np.ndarray, np.ndarray]],
                until: Callable[[], bool], remaining: Callable[[], float],
-               speed: float, compliant: bool = False) -> Iterator[Command]:
+               speed: float, compliant: bool = False, max_lag: float = GRASP_MAX_LAG) -> Iterator[Command]:
         """Chase a goal pose that is recomputed from the scene each step (e.g. a door's arc).
 
-        `compliant` (pulling a grasped handle): wait while the hand lags more than
-        GRASP_MAX_LAG and apply no error correction, so the pull force stays within what the
-        grip holds. Otherwise (pushing, twisting) the hand is held firmly to its path."""
+        `compliant` (pulling a grasped handle): wait while the hand lags by up to `max_lag`
+        and apply no error correction, so the pull force stays within what the grip holds.
+        Otherwise (pushing, twisting) the hand is held firmly to its path."""
         self.motions += 1
         step_length = speed * self.speed_scale * CONTROL_TIMESTEP
         step_angle = ANGULAR_SPEED * self.speed_scale * CONTROL_TIMESTEP
@@ -211,7 +215,7 @@ class Operator:
             goal_position, goal_rotation = goal()
             offset = goal_position - self.reference_position
             distance = float(np.linalg.norm(offset))
-            allowed = step_length * (self._pace(GRASP_MAX_LAG) if compliant else 1.0)
+            allowed = step_length * (self._pace(max_lag) if compliant else 1.0)
             if distance > allowed:
                 offset *= allowed / distance
             if not compliant:
@@ -256,18 +260,22 @@ class Operator:
         if np.any(self.exit_offset):
             exit_point = self.reference_position + self.exit_offset
             self.exit_offset = np.zeros(3)
-            yield from self.move(phase, [exit_point], self.reference_rotation, speed, tolerance=0.03, max_settle=0)
+            yield from self.move(phase, [exit_point], self.reference_rotation, speed, tolerance=0.03, max_settle=0,
+                                 joint_step=TRANSIT_JOINT_STEP)
         # A direct swing, else one by way of a posture with the hand out in front.
         goal = self._plan_posture(self.arm_target, position, rotation)
         if goal is not None:
             via = 0.5 * (self.arm_target + goal) + self.rng.normal(0.0, spread, size=N_ARM_JOINTS)
             if not self._sweep_collides([via, goal]):
                 yield from self._joint_move(phase, [via, goal])
+                yield from self._arrive(phase, position, rotation, speed)
                 return
-        goal = self._plan_posture(self._clear_posture, position, rotation)
-        if goal is not None and not self._sweep_collides([self._clear_posture, goal]):
-            yield from self._joint_move(phase, [self._clear_posture, goal])
-            return
+        for clear in self._clear_postures:
+            goal = self._plan_posture(clear, position, rotation)
+            if goal is not None and not self._sweep_collides([clear, goal]):
+                yield from self._joint_move(phase, [clear, goal])
+                yield from self._arrive(phase, position, rotation, speed)
+                return
         start = self.reference_position
         front_y = FRONT_Y - self.rng.uniform(0.0, spread)
         lateral = self.rng.normal(0.0, spread / 2, size=2)
@@ -276,6 +284,11 @@ class Operator:
         if start[1] > front_y:  # deep among the cabinets: first back out
             waypoints.insert(0, np.array([start[0], front_y, start[2]]))
         yield from self.move(phase, waypoints, rotation, speed, tolerance=0.02)
+
+    def _arrive(self, phase: str, position: np.ndarray, rotation: np.ndarray, speed: float) -> Iterator[Command]:
+        """Let a swinging, lagging arm settle at the pre-pose: the approach that follows is a
+        straight line from wherever the hand is, and must not start beside the handle."""
+        yield from self.move(phase, [position], rotation, speed, tolerance=ARRIVAL_TOLERANCE, max_settle=8)
 
     def _plan_posture(self, start: np.ndarray, position: np.ndarray, rotation: np.ndarray) -> np.ndarray | None:
         """Joint angles at the pose, reached from posture `start` by following the straight
@@ -320,13 +333,15 @@ class Operator:
         for posture in postures:
             self.motions += 1
             start = self.arm_target.copy()
-            travel = np.abs(posture - start) / (TRANSIT_JOINT_STEP * self.speed_scale)
-            steps = max(1, math.ceil(float(np.max(travel)) / 0.8))  # 0.8: the profile's mean speed
+            travel = float(np.max(np.abs(posture - start)))
+            duration = float(np.max(np.abs(posture - start) / (TRANSIT_JOINT_STEP * self.speed_scale)))
+            steps = max(1, math.ceil(duration / 0.8))  # 0.8: the profile's mean speed
             for step in range(1, steps + 1):
-                target = start + (posture - start) * ease(step / steps)
+                fraction = ease(step / steps)
+                target = start + (posture - start) * fraction
                 self._previous_target, self.arm_target = self.arm_target, target
                 self.reference_position, self.reference_rotation = self.ik.forward(target)
-                yield self.command(phase, 0.01 * (steps - step) + self._lag())
+                yield self.command(phase, (1.0 - fraction) * travel + self._lag())
 
     def _lag(self) -> float:
         return float(np.linalg.norm(self.reference_position - self.ee_position()))
@@ -336,7 +351,8 @@ class Operator:
         waits when the hand lags behind (the arm's joints are heavily damped)."""
         return max(MIN_PACE, 1.0 - self._lag() / max_lag)
 
-    def _step_reference(self, position: np.ndarray, rotation: np.ndarray, feedback: bool = True) -> float:
+    def _step_reference(self, position: np.ndarray, rotation: np.ndarray, feedback: bool = True,
+                        joint_step: np.ndarray = JOINT_STEP_LIMIT) -> float:
         """Advance the reference towards (position, rotation) as far as the joints can follow
         within one step, and solve the joint target for it. Returns the fraction taken.
 
@@ -344,7 +360,7 @@ class Operator:
         makes the hand lag off the path, so stretched poses are passed slowly instead."""
         start_position, start_rotation = self.reference_position, self.reference_rotation
         target = self._solve(position, rotation, feedback)
-        ratio = float(np.max(np.abs(target - self.arm_target) / JOINT_STEP_LIMIT))
+        ratio = float(np.max(np.abs(target - self.arm_target) / joint_step))
         fraction = 1.0
         if ratio > 1.0:
             fraction = 1.0 / ratio

@@ -1,10 +1,10 @@
 """Scripted sub-task plans: waypoints relative to the object sites, read when a plan starts
 or, while manipulating, every step (door arcs, knob turns follow the object's actual state).
 
-Grasp geometry: the end-effector site sits at the base of the finger pads, which reach ~4.5 cm
-further along the approach axis, so a grasped handle is placed ~2 cm ahead of the site.
-Orientations stay in the arm family of the standard start pose (upper arm tilted left, wrist
-forward); low targets are reached with the gripper pitched down, high ones level.
+Grasp geometry: the end-effector site sits among the finger pads (they span -3..+5 cm along
+the approach axis, the palm starts 3.7 cm behind it), so a grasped handle sits ~1 cm ahead of
+the site. Orientations stay in the arm family of the standard start pose (upper arm leaning
+left, elbow up): low targets are reached with the gripper pitched down, high ones level.
 """
 
 from collections.abc import Callable, Iterator
@@ -13,16 +13,19 @@ import numpy as np
 
 from xskill.sim.motion import GRIPPER_CLOSED, GRIPPER_OPEN, Command, Operator, axis_rotation, gripper_rotation
 
-TRANSIT_SPEED = 0.55  # m/s
+TRANSIT_SPEED = 0.55  # m/s (free-space moves are mostly limited by joint speed anyway)
 PRE_GRASP_DISTANCE = 0.08  # m before a grasp the hand stops and lines up
 APPROACH_SPEED = 0.3
 MANIPULATION_SPEED = 0.22
-HP, HY = 0.0, 0.4
-LEAD_ANGLE = 0.2
-KNOB_GRASP_DEPTH = 0.028  # bar centre ahead of the site: deep in the pads, fingertips at the disc
-KNOB_GRASP_HEIGHT = 0.0
-KNOB_TWIST_LEAD = 0.5
+LEAD_ANGLE = 0.2  # rad a door pull aims ahead of the door's measured angle
 HANDLE_DEPTH = 0.01  # handle centre just ahead of the end-effector site: deep between the pads
+KNOB_GRASP_DEPTH = 0.028  # bar centre ahead of the site: deep in the pads, fingertips at the disc
+KNOB_TWIST_LEAD = 0.5  # rad the wrist twists ahead of the knob: the grip wedges and drives it
+# Gripper pitch per target (negative: pointing down), chosen for reach in the arm's family:
+# the kettle handle is low and near, the light lever and knobs at shoulder height.
+KETTLE_PITCH = -0.9
+LIGHT_PITCH = 0.0
+KNOB_PITCH = -0.1
 
 
 def yaw_of(direction: np.ndarray) -> float:
@@ -33,42 +36,42 @@ def yaw_of(direction: np.ndarray) -> float:
 def open_microwave(op: Operator) -> Iterator[Command]:
     # Pointing down keeps this low, far handle inside the arm's reach.
     yield from pull_door(op, "microwave", "microwave", "microdoorroot", "microhandle_site",
-                         opening=-1.0, target=op.vary(-0.6, -0.52), pitch=-0.7, yaw_offset=0.0)
+                         opening=-1.0, target=op.vary(-0.6, -0.52), pitch=-0.7, yaw_offset=0.0, max_lag=0.03)
 
 
 def move_kettle(op: Operator) -> Iterator[Command]:
     # Grasp the handle bar from the front-top with the fingers across it (rolled 90 degrees).
-    rotation = gripper_rotation(pitch=-0.9, roll=np.pi / 2)
+    rotation = gripper_rotation(pitch=KETTLE_PITCH, roll=np.pi / 2)
     approach = rotation[:, 2]
     handle = op.jitter(op.site("kettle_site"), contact=True)
-    yield from op.transit("kettle:reach", op.jitter(handle - PRE_GRASP_DISTANCE * approach), rotation, TRANSIT_SPEED,
+    yield from op.transit("kettle:reach", op.jitter(handle - 1.5 * PRE_GRASP_DISTANCE * approach), rotation, TRANSIT_SPEED,
                           GRIPPER_OPEN)
     grasp = handle - 0.015 * approach
     yield from op.hesitate("kettle:reach")
-    yield from op.move("kettle:approach", [grasp], rotation, APPROACH_SPEED, tolerance=0.005)
+    yield from op.move("kettle:approach", [grasp], rotation, APPROACH_SPEED, tolerance=0.006, max_settle=6)
     yield from op.grip("kettle:grasp", GRIPPER_CLOSED, steps=5)
     yield from op.hesitate("kettle:grasp")
     lift = grasp + np.array([0, 0, op.vary(0.05, 0.08)])
     yield from op.move("kettle:lift", [lift], rotation, APPROACH_SPEED, tolerance=0.02)
-    kettle_start = op.body_frame("kettle")[0]
-    destination = np.array([op.vary(-0.25, -0.21), op.vary(0.68, 0.74), 0.0])
-    carry = lift + destination - np.array([kettle_start[0], kettle_start[1], 0.0])
+    kettle_lifted = op.body_frame("kettle")[0]
+    destination = np.array([op.vary(-0.26, -0.22), op.vary(0.58, 0.66), 0.0])
+    carry = op.ee_position() + destination - np.array([kettle_lifted[0], kettle_lifted[1], 0.0])
     yield from op.move("kettle:carry", [carry], rotation, MANIPULATION_SPEED, tolerance=0.02)
-    lowered = carry - np.array([0, 0, lift[2] - grasp[2] - 0.01])
+    lowered = carry - np.array([0, 0, carry[2] - grasp[2] - 0.01])
     yield from op.move("kettle:place", [lowered], rotation, APPROACH_SPEED, tolerance=0.02)
     yield from op.grip("kettle:release", GRIPPER_OPEN, steps=4)
-    op.exit_offset = np.array([0.0, -0.2, 0.05])  # out from under the hood, kettle left behind
+    op.exit_offset = np.array([0.0, -0.12, 0.06])  # out from under the hood, kettle left behind
 
 
 def switch_light(op: Operator) -> Iterator[Command]:
     # Push the lever's tip leftwards (-x) with the side of the closed fingers.
-    rotation = gripper_rotation(pitch=-0.15)
+    rotation = gripper_rotation(pitch=LIGHT_PITCH)
     tip = op.jitter(op.site("light_site"), contact=True)
     start = tip + np.array([0.05, -0.035, 0.0])
     yield from op.transit("light_switch:reach", op.jitter(start + np.array([0.0, -0.07, 0.0])),
                           rotation, TRANSIT_SPEED, GRIPPER_CLOSED)
     yield from op.hesitate("light_switch:reach")
-    yield from op.move("light_switch:approach", [start], rotation, APPROACH_SPEED, tolerance=0.008)
+    yield from op.move("light_switch:approach", [start], rotation, APPROACH_SPEED, tolerance=0.008, max_settle=6)
     end = tip + np.array([-0.08, -0.035, 0.0])
     yield from push(op, "light_switch:push", end, rotation,
                     lambda: op.joint("light_switch") <= -0.64, lambda: op.joint("light_switch") + 0.64)
@@ -83,7 +86,7 @@ def open_slide_cabinet(op: Operator) -> Iterator[Command]:
     yield from op.transit("slide_cabinet:reach", op.jitter(start + np.array([0.0, -0.08, 0.0])),
                           rotation, TRANSIT_SPEED, GRIPPER_CLOSED)
     yield from op.hesitate("slide_cabinet:reach")
-    yield from op.move("slide_cabinet:approach", [start], rotation, APPROACH_SPEED, tolerance=0.008)
+    yield from op.move("slide_cabinet:approach", [start], rotation, APPROACH_SPEED, tolerance=0.008, max_settle=6)
     target = op.vary(0.25, 0.33)
     end = start + np.array([target + 0.04, 0.0, 0.0])
     yield from push(op, "slide_cabinet:push", end, rotation,
@@ -92,12 +95,17 @@ def open_slide_cabinet(op: Operator) -> Iterator[Command]:
 
 
 def open_hinge_cabinet(op: Operator) -> Iterator[Command]:
+    # Gripper turned 0.4 rad further left than the pull: the far handle is reached with a less
+    # stretched arm, and one finger pad takes part of the pull by its normal force.
     yield from pull_door(op, "hinge_cabinet", "right_hinge_cabinet", "hingerightdoor", "hinge_site2",
-                         opening=1.0, target=op.vary(1.2, 1.26), pitch=HP, yaw_offset=HY)
+                         opening=1.0, target=op.vary(1.2, 1.26), pitch=0.0, yaw_offset=0.4, max_lag=0.02)
+    # Leave downwards: below the open door (z > 2.4) the arm is free to swing anywhere.
+    op.exit_offset = np.array([0.0, -0.05, -0.2])
 
 
 def pull_door(op: Operator, task: str, joint: str, door_body: str, handle_site: str,
-              opening: float, target: float, pitch: float, yaw_offset: float) -> Iterator[Command]:
+              opening: float, target: float, pitch: float, yaw_offset: float,
+              max_lag: float) -> Iterator[Command]:
     """Grasp a vertical door handle and walk it round the hinge to `target` (rad).
 
     The gripper always points against the handle's direction of travel, so the pull is
@@ -122,7 +130,7 @@ def pull_door(op: Operator, task: str, joint: str, door_body: str, handle_site: 
                           GRIPPER_OPEN)
     yield from op.hesitate(f"{task}:reach")
     yield from op.move(f"{task}:approach", [handle - HANDLE_DEPTH * rotation[:, 2]], rotation,
-                       APPROACH_SPEED, tolerance=0.006)
+                       APPROACH_SPEED, tolerance=0.008, max_settle=6)
     yield from op.grip(f"{task}:grasp", GRIPPER_CLOSED)
 
     def arc_goal() -> tuple[np.ndarray, np.ndarray]:
@@ -137,9 +145,13 @@ def pull_door(op: Operator, task: str, joint: str, door_body: str, handle_site: 
 
     yield from op.follow(f"{task}:pull", arc_goal, lambda: opening * (op.joint(joint) - target) >= 0,
                          lambda: float(np.linalg.norm(radius)) * opening * (target - op.joint(joint)),
-                         MANIPULATION_SPEED, compliant=True)
+                         MANIPULATION_SPEED, compliant=True, max_lag=max_lag)
     yield from op.grip(f"{task}:release", GRIPPER_OPEN, steps=3)
-    op.exit_offset = -0.15 * op.reference_rotation[:, 2] + np.array([0, 0, 0.03])
+    # Back straight off the handle first: moving sideways would hook its connector bars.
+    back = op.reference_position - 0.08 * op.reference_rotation[:, 2]
+    yield from op.move(f"{task}:release", [back], op.reference_rotation, APPROACH_SPEED, tolerance=0.03,
+                       max_settle=0)
+    op.exit_offset = np.array([0.0, 0.0, 0.04])
 
 
 def turn_knob(task: str, knob_site: str, joint: str) -> Callable[[Operator], Iterator[Command]]:
@@ -147,16 +159,15 @@ def turn_knob(task: str, knob_site: str, joint: str) -> Callable[[Operator], Ite
 
     def plan(op: Operator) -> Iterator[Command]:
         # Yawed slightly right: the straight-on pose leaves the wrist at its limit mid-turn.
-        rotation = gripper_rotation(yaw=-0.2, pitch=-0.1)
+        rotation = gripper_rotation(yaw=-0.2, pitch=KNOB_PITCH)
         approach = rotation[:, 2]
         centre = op.jitter(op.site(knob_site), contact=True)
-        # Grip the bar above its centre: twisting then pushes it with the finger pads at a
-        # lever of a few centimetres instead of only the pads' width.
-        grasp = centre + np.array([0.0, 0.0, KNOB_GRASP_HEIGHT]) - KNOB_GRASP_DEPTH * approach
+        grasp = centre - KNOB_GRASP_DEPTH * approach
         yield from op.transit(f"{task}:reach", op.jitter(grasp - PRE_GRASP_DISTANCE * approach), rotation, TRANSIT_SPEED,
                               GRIPPER_OPEN)
         yield from op.hesitate(f"{task}:reach")
-        yield from op.move(f"{task}:approach", [grasp], rotation, APPROACH_SPEED, tolerance=0.005)
+        # Loose tolerance: the fingertips rest on the knob's disc short of the target.
+        yield from op.move(f"{task}:approach", [grasp], rotation, APPROACH_SPEED, tolerance=0.012, max_settle=4)
         yield from op.grip(f"{task}:grasp", GRIPPER_CLOSED)
         # A negative knob angle is a positive turn about world +y (the knob's axis points at us).
         target_angle = op.vary(-0.68, -0.62)

@@ -140,14 +140,15 @@ def random_task_order(rng: np.random.Generator, length: int = 4) -> tuple[str, .
     return tuple(names[i] for i in rng.choice(len(names), size=length, replace=False))
 
 
-def measure_reliability(n_episodes: int, seed: int, variation: TeleopVariation | None = None) -> dict:
+def measure_reliability(n_episodes: int, seed: int, variation: TeleopVariation | None = None,
+                        max_steps: int = MAX_STEPS) -> dict:
     """Per sub-task attempt statistics over random 4-task orders drawn from all seven tasks."""
     rng = np.random.default_rng(seed)
     per_task = {task: {"attempts": 0, "successes": 0, "steps": [], "failures": {}} for task in TASKS}
     lengths, successes = [], 0
     for episode in range(n_episodes):
         order = random_task_order(rng)
-        demo = demonstrate(order, seed=seed * 1_000_003 + episode, variation=variation)
+        demo = demonstrate(order, seed=seed * 1_000_003 + episode, variation=variation, max_steps=max_steps)
         successes += demo.success
         if demo.success:
             lengths.append(len(demo))

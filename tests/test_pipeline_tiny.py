@@ -1,0 +1,47 @@
+"""The default profile end to end: collect -> ingest -> augment -> skill-embed -> prototype-cluster
+-> sat-train -> policy-train -> evaluate, then a second run that skips everything."""
+
+import json
+import time
+
+from typer.testing import CliRunner
+
+from xskill.cli import app
+from xskill.engine.runs import read_lock
+from xskill.engine.stages import load_stages
+from xskill.io.episode_store import EpisodeStore
+from xskill.io.tables import read_episodes
+
+runner = CliRunner()
+
+
+def test_tiny_profile_end_to_end(tmp_path):
+    args = ["run", "--profile", "tiny", "--runs-dir", str(tmp_path)]
+    result = runner.invoke(app, args, catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    run = tmp_path / "tiny"
+    lock = read_lock(run)
+    assert set(lock["stages"]) == set(load_stages())  # every stage ran and committed
+
+    table = read_episodes(run / "ingest" / "episodes.parquet")
+    prompts = {r.id for r in table if r.split == "prompt"}
+    held_out = ("microwave", "kettle", "light_switch", "slide_cabinet")
+    assert all(tuple(r.tasks) != held_out for r in table if r.split == "train")  # never in training
+    assert prompts and all(tuple(r.tasks) == held_out for r in table if r.split == "prompt")
+    robot = {r.id for r in table if r.embodiment == "robot"}
+    assert robot == {r.id for r in table if r.embodiment == "human"}  # every log re-rendered as the sphere
+    human = EpisodeStore.open(run / "ingest" / "human.zarr")
+    assert human.n_episodes == len(robot)
+
+    metrics = json.loads((run / "prototype-cluster" / "metrics.json").read_text())
+    assert 0.0 <= metrics["trained"]["nmi"] <= 1.0 and "untrained" in metrics
+    results = json.loads((run / "evaluate" / "results.json").read_text())
+    assert set(results) == {"same", "cross_x1", "cross_x1.5", "oracle", "zero"}
+    assert all(0.0 <= c["score"] <= 1.0 for c in results.values())
+    table_md = (run / "evaluate" / "results.md").read_text()
+    assert "| XSkill, paper (K = 128) | 95.8 | 89.4 | 70.2 |" in table_md and "xskill, this run" in table_md
+
+    started = time.time()
+    again = runner.invoke(app, args, catch_exceptions=False)
+    assert again.exit_code == 0 and again.output.count("skipped, up to date") == len(load_stages())
+    assert time.time() - started < 10

@@ -1,0 +1,66 @@
+"""The scripted teleoperator (physics only, no rendering)."""
+
+import numpy as np
+import pytest
+
+from xskill.sim.kitchen import TASKS, KitchenEnv
+from xskill.sim.teleop import TeleopVariation, demonstrate
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_each_task_succeeds(task):
+    # Fixed seeds: single attempts succeed ~80-97 % depending on the task (bench/bench_sim.py).
+    for seed in (1, 2):
+        demo = demonstrate([task], seed=seed)
+        assert demo.success, demo.task_attempts
+        assert demo.completed == [task]
+        kinds = [(name, kind) for _, name, kind in demo.events]
+        assert kinds == [(task, "start"), (task, "done")]
+        attempt = demo.task_attempts[0]
+        assert attempt.success and attempt.reason == "" and 0 < attempt.steps < len(demo)
+
+
+def test_two_task_demo_arrays_and_determinism():
+    first = demonstrate(["light_switch", "slide_cabinet"], seed=5)
+    again = demonstrate(["light_switch", "slide_cabinet"], seed=5)
+    assert first.success and first.completed == ["light_switch", "slide_cabinet"]
+    steps = len(first)
+    shapes = {"qpos": 9, "qvel": 9, "action": 9, "ee_pos": 3, "ee_quat": 4, "object_qpos": 21, "sim_state": 59}
+    for key, width in shapes.items():
+        assert getattr(first, key).shape == (steps, width)
+        np.testing.assert_array_equal(getattr(first, key), getattr(again, key))
+    assert first.events == again.events
+    done_step = [step for step, task, kind in first.events if task == "slide_cabinet" and kind == "done"][0]
+    assert steps - done_step < 8  # ends a few steps after the last task
+
+
+def test_different_seeds_give_different_demonstrations():
+    a, b = demonstrate(["kettle"], seed=1), demonstrate(["kettle"], seed=2)
+    assert a.success and b.success
+    assert len(a) != len(b) or not np.allclose(a.action, b.action)
+
+
+def test_a_frozen_operator_is_aborted_as_stuck():
+    frozen = TeleopVariation(speed_range=(1e-4, 1e-4))
+    demo = demonstrate(["microwave", "kettle"], seed=0, variation=frozen, stuck_steps=15)
+    assert not demo.success and len(demo.task_attempts) == 1
+    assert demo.task_attempts[0].reason.startswith("stuck: no progress for 15 steps")
+    assert len(demo) < 60
+
+
+def test_replaying_actions_reproduces_the_demonstration():
+    demo = demonstrate(["microwave", "light_switch"], seed=2)
+    assert demo.success
+    env = KitchenEnv()
+    env.reset(seed=2)  # the logged actions are the whole command: no hidden gravity term
+    states = []
+    for action in demo.action:
+        states.append(env.get_sim_state())
+        _, _, _, _, info = env.step(action)
+    assert info["completed"] == demo.completed
+    np.testing.assert_array_equal(np.array(states), demo.sim_state)
+
+
+def test_unknown_task_is_rejected():
+    with pytest.raises(ValueError, match="unknown tasks"):
+        demonstrate(["dishwasher"], seed=0)

@@ -96,11 +96,11 @@ def bare_video(paths: list[Path]) -> None:
         cap.release()
 
 
-def run_ingest(root: Path, logs: list[Path], videos: list[Path]) -> float:
-    profile = load_profile("tiny", ["collect.enabled=false", "engine.workers=1", "ingest.render_sphere=false",
+def run_ingest(root: Path, logs: list[Path], videos: list[Path], workers: int) -> float:
+    profile = load_profile("tiny", ["collect.enabled=false", f"engine.workers={workers}", "ingest.render_sphere=false",
                                     f"ingest.teleop={[str(p) for p in logs]}", f"ingest.videos={[str(p) for p in videos]}"])
     shutil.rmtree(root, ignore_errors=True)
-    pipeline = Pipeline(root, profile, console=Console(quiet=True), executor=LocalExecutor(1, show_progress=False))
+    pipeline = Pipeline(root, profile, console=Console(quiet=True), executor=LocalExecutor(workers, show_progress=False))
     return timed(lambda: pipeline.run(only="ingest"))
 
 
@@ -120,16 +120,18 @@ def main() -> None:
             videos.append(work / f"clip{e:03d}.mp4")
             write_video(videos[-1], textured_frames(args.steps, args.size, 100 + e), 12.5)
 
-        bare = timed(lambda: bare_mcap(logs))
-        ingest = run_ingest(work / "run-mcap", logs, [])
-        print(f"MCAP ingest: {frames / ingest:.0f} frames/s vs bare read+JPEG decode {frames / bare:.0f} frames/s "
-              f"-> ratio {bare / ingest:.2f} (target >= 0.7)")
-        bare = timed(lambda: bare_video(videos))
-        ingest = run_ingest(work / "run-video", [], videos)
-        print(f"video ingest: {frames / ingest:.0f} frames/s vs bare cv2.VideoCapture {frames / bare:.0f} frames/s "
-              f"-> ratio {bare / ingest:.2f} (target >= 0.7)")
+        # The bare loops run in one process; ingest runs as shipped, and also restricted to one process.
+        for name, bare_fn, run_args, what in [
+            ("MCAP ingest", lambda: bare_mcap(logs), (logs, []), "bare read+JPEG decode"),
+            ("video ingest", lambda: bare_video(videos), ([], videos), "bare cv2.VideoCapture"),
+        ]:
+            bare = timed(bare_fn)
+            for workers in (1, 2):
+                ingest = run_ingest(work / f"run-{name[0]}{workers}", *run_args, workers)
+                print(f"{name} ({workers} worker process{'es' if workers > 1 else ''}): {frames / ingest:.0f} frames/s "
+                      f"vs {what} (1 process) {frames / bare:.0f} frames/s -> ratio {bare / ingest:.2f} (target >= 0.7)")
 
-        params = load_profile("tiny").augment
+        params = load_profile("kitchen").augment  # the paper's 124 px -> 112 px crop
         augment = ClipAugmenter(params)
         clips = torch.from_numpy(np.stack([textured_frames(8, params.size, s) for s in range(64)]))
         augment(clips[:2])
@@ -141,7 +143,7 @@ def main() -> None:
         print(f"batched augmentation: {frames_n / seconds:.0f} frames/s vs kornia VideoSequential "
               f"{frames_n / kornia_seconds:.0f} frames/s (64 clips x 8 frames, {params.size} px -> crop {params.crop})")
 
-        store = EpisodeStore.open(work / "run-mcap" / "ingest" / "robot.zarr")
+        store = EpisodeStore.open(work / "run-M1" / "ingest" / "robot.zarr")
         rng = np.random.default_rng(0)
         n = 300
 

@@ -38,3 +38,18 @@ def pick_device(requested: str = "auto") -> torch.device:
     if requested.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError("engine.device is 'cuda' but no CUDA device is available")
     return torch.device(requested)
+
+
+def resume_state(path: Path, identity: dict[str, Any], key: str = "config") -> dict[str, Any] | None:
+    """The checkpoint to resume from, or None to start fresh. A checkpoint written for other
+    settings or data is refused rather than silently mixed in."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    state = load_checkpoint(path)
+    if state.get(key) != identity:
+        raise ValueError(
+            f"{path} belongs to a different run (written with other settings or data shapes); "
+            "remove it (or use a fresh workdir) to train from scratch"
+        )
+    return state

@@ -25,7 +25,7 @@ from diffusers.training_utils import EMAModel
 from xskill.config import PolicyParams
 from xskill.data.windows import Episode, PolicyWindows, shuffled_batches, to_torch
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
-from xskill.train.checkpoint import load_checkpoint, save_checkpoint
+from xskill.train.checkpoint import load_checkpoint, resume_state, save_checkpoint
 from xskill.train.curves import CurveLog, Progress
 
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -56,13 +56,8 @@ def train_policy(
     curve = CurveLog()
     step = 0
 
-    if checkpoint_path.exists():
-        state = load_checkpoint(checkpoint_path)
-        if state["config"] != policy.config():
-            raise ValueError(
-                f"{checkpoint_path} was written with other settings or data shapes; "
-                "remove it (or use a fresh workdir) to train from scratch"
-            )
+    state = resume_state(checkpoint_path, policy.config())
+    if state is not None:
         policy.load_state_dict(state["model"])
         ema.load_state_dict(state["ema"])
         ema.to(device)

@@ -20,7 +20,7 @@ from torch.nn import functional as F
 from xskill.config import SatParams
 from xskill.data.windows import Episode, SkillAlignmentSamples, shuffled_batches, to_torch
 from xskill.models.sat import SkillAlignmentTransformer
-from xskill.train.checkpoint import load_checkpoint, save_checkpoint
+from xskill.train.checkpoint import load_checkpoint, resume_state, save_checkpoint
 from xskill.train.curves import CurveLog, Progress
 
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -62,13 +62,8 @@ def train_sat(
     curve = CurveLog()
     step = 0
 
-    if checkpoint_path.exists():
-        state = load_checkpoint(checkpoint_path)
-        if state["config"] != sat.config():
-            raise ValueError(
-                f"{checkpoint_path} was written with other settings or data shapes; "
-                "remove it (or use a fresh workdir) to train from scratch"
-            )
+    state = resume_state(checkpoint_path, sat.config())
+    if state is not None:
         sat.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         curve = CurveLog(state["curve"])

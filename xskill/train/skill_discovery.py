@@ -26,7 +26,7 @@ from xskill.data.sources import FrameSource
 from xskill.models.prototypes import Prototypes, swapped_prediction_loss
 from xskill.models.skill_encoder import SkillEncoder, clip_offsets
 from xskill.models.tcn import tcn_loss
-from xskill.train.checkpoint import load_checkpoint, save_checkpoint
+from xskill.train.checkpoint import load_checkpoint, resume_state, save_checkpoint
 from xskill.train.curves import CurveLog, Progress
 
 
@@ -95,12 +95,8 @@ def train_skill_model(
     curves = CurveLog()
     step = 0
 
-    if checkpoint_path.exists():
-        state = load_checkpoint(checkpoint_path)
-        if state["run"] != run_identity:
-            raise ValueError(
-                f"{checkpoint_path} belongs to a different run (parameters, seed or videos differ)"
-            )
+    state = resume_state(checkpoint_path, run_identity, key="run")
+    if state is not None:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])

@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml constraints.txt
 
 pipeline: $(STAMP)
 	$(BIN)/xskill run --profile $(PROFILE)
-	@echo "results: runs/$(PROFILE) (also runs/latest)"
+	@echo "look at it: $(BIN)/xskill viz --run latest"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -41,6 +41,10 @@ def test_tiny_profile_end_to_end(tmp_path):
     table_md = (run / "evaluate" / "results.md").read_text()
     assert "| XSkill, paper (K = 128) | 95.8 | 89.4 | 70.2 |" in table_md and "xskill, this run" in table_md
 
+    viz = runner.invoke(app, ["viz", "--run", "tiny", "--runs-dir", str(tmp_path)], catch_exceptions=False)
+    assert viz.exit_code == 0, viz.output  # every view, on real stage outputs
+    assert (run / "viz.rrd").stat().st_size > 0 and "not shown" not in viz.output
+
     started = time.time()
     again = runner.invoke(app, args, catch_exceptions=False)
     assert again.exit_code == 0 and again.output.count("skipped, up to date") == len(load_stages())

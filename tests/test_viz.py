@@ -77,14 +77,16 @@ def write_evaluation(run: Path) -> None:
     prompt_index = next(r.index for r in records if r.id == "p0" and r.embodiment == "human")
     z_prompt = EpisodeStore.open(run / "skill-embed/human.zarr").get_episode(prompt_index)["z"][:ROLLOUT_STEPS]
     width = z_prompt.shape[1]
-    features = {"image": ((48, 48, 3), "uint8"), "qpos": ((9,), "float64"), "action": ((9,), "float64"),
+    features = {"qpos": ((9,), "float64"), "action": ((9,), "float64"),
                 "z_pred": ((width,), "float32"), "z_prompt": ((width,), "float32")}
-    with EpisodeStore.create(run / "evaluate/rollouts.zarr", features, FPS) as store:
+    # As evaluate writes them: trajectories in rollouts.zarr, rendered frames in rollout_frames.zarr.
+    with (EpisodeStore.create(run / "evaluate/rollouts.zarr", features, FPS) as store,
+          EpisodeStore.create(run / "evaluate/rollout_frames.zarr", {"image": ((48, 48, 3), "uint8")}, FPS) as frames):
         for _ in range(2):
-            store.add_episode({"image": rng.integers(0, 255, (ROLLOUT_STEPS, 48, 48, 3), dtype=np.uint8),
-                               "qpos": rng.normal(size=(ROLLOUT_STEPS, 9)), "action": rng.normal(size=(ROLLOUT_STEPS, 9)),
+            frames.add_episode({"image": rng.integers(0, 255, (ROLLOUT_STEPS, 48, 48, 3), dtype=np.uint8)})
+            store.add_episode({"qpos": rng.normal(size=(ROLLOUT_STEPS, 9)), "action": rng.normal(size=(ROLLOUT_STEPS, 9)),
                                "z_pred": z_prompt + 0.1 * rng.normal(size=z_prompt.shape) * np.abs(z_prompt).mean(), "z_prompt": z_prompt})
-    rollouts = [{"rollout_id": f"{condition}-0", "index": i, "condition": condition, "prompt_id": "p0", "prompt_embodiment": embodiment,
+    rollouts = [{"rollout_id": f"{condition}-0", "index": i, "frames_index": i, "condition": condition, "prompt_id": "p0", "prompt_embodiment": embodiment,
                  "seed": i, "score": 0.5, "full_success": False, "prompted": ["kettle", "microwave"], "completed": ["kettle"],
                  "completion_steps": [12]} for i, (condition, embodiment) in enumerate([("same", "robot"), ("cross", "human")])]
     pq.write_table(pa.Table.from_pylist(rollouts), run / "evaluate/rollouts.parquet")

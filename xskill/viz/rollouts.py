@@ -29,8 +29,9 @@ def trajectory_entity(rollout_id: str, which: str) -> str:
 
 
 def choose_rollouts(rows: list[dict]) -> list[dict]:
+    """The first rollout of each condition, preferring those evaluate rendered frames for."""
     shown: dict[str, list[dict]] = defaultdict(list)
-    for row in rows:
+    for row in sorted(rows, key=lambda r: r.get("frames_index", -1) < 0):
         if len(shown[row["condition"]]) < SHOWN_PER_CONDITION:
             shown[row["condition"]].append(row)
     return [row for group in shown.values() for row in group]
@@ -40,7 +41,9 @@ def log_rollout(rec: rr.RecordingStream, outputs: RunOutputs, space: SkillSpace 
     """Everything about one rollout."""
     data = outputs.store("evaluate", "rollouts").get_episode(row["index"])
     base = rollout_entity(row["rollout_id"])
-    send_video(rec, f"{base}/camera", data["image"])
+    if row.get("frames_index", -1) >= 0:  # evaluate renders only `eval.record_frames` rollouts
+        frames = outputs.store("evaluate", "rollout_frames").get_episode(row["frames_index"])["image"]
+        send_video(rec, f"{base}/camera", frames)
     for key in ("qpos", "action"):
         send_series(rec, f"{base}/{key}", data[key], [f"{key}[{i}]" for i in range(data[key].shape[1])])
     similarity = (unit(data["z_pred"]) * unit(data["z_prompt"])).sum(-1)

@@ -29,3 +29,38 @@ def test_same_seed_same_log_bytes(tmp_path):
     assert first.read_bytes() == second.read_bytes()  # no wall clock anywhere in a log
     log = read_teleop_log(first)
     assert log.completed_tasks()[0] == ["microwave"] and log.sim_state.shape[1] == 59
+
+
+def test_killed_collect_resumes_without_redoing_finished_episodes(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from rich.console import Console
+
+    from xskill.engine.pipeline import Pipeline
+
+    sets = ["sim.render_size=32", "collect.train_episodes=3", "collect.prompt_episodes=0",
+            "collect.tasks_per_episode=1", "engine.workers=1"]
+    run = tmp_path / "run"
+    script = (f"from xskill.config import load_profile; from xskill.engine.pipeline import Pipeline; from pathlib import Path; "
+              f"Pipeline(Path({str(run)!r}), load_profile('tiny', {sets!r})).run(only='collect')")
+    proc = subprocess.Popen([sys.executable, "-c", script], env=os.environ.copy(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    logs = run / ".work" / "collect" / "logs"
+    deadline = time.time() + 120
+    while not list(logs.glob("*.mcap")):
+        assert time.time() < deadline and proc.poll() is None
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    finished = {p.name: p.stat().st_mtime_ns for p in logs.glob("*.mcap")}
+    assert not (run / "collect").exists()  # nothing committed by the killed run
+
+    console = Console(record=True, width=200)
+    Pipeline(run, load_profile("tiny", sets), console=console).run(only="collect")
+    assert f"resuming, {len(finished)} of 3 episodes already collected" in console.export_text()
+    for name, mtime in finished.items():  # committed by hard link: the very files, not redone
+        assert (run / "collect" / "logs" / name).stat().st_mtime_ns == mtime

@@ -84,9 +84,14 @@ def collect_slot(job: tuple[Slot, Profile, Path]) -> dict:
                            variation=variation, stuck_steps=params.stuck_steps)
         attempts += [{"episode_id": slot.episode_id, "attempt": attempt, **asdict(a)} for a in demo.task_attempts]
         if demo.success:
+            result = {"attempts": attempts, "success": True, "steps": len(demo.action)}
+            # The attempts first, then the log: a log on disk always has its attempts beside it.
+            (folder / f"{slot.episode_id}.attempts.json").write_text(json.dumps(result))
             write_demo_log(folder / f"{slot.episode_id}.mcap", slot, slot.seed + attempt, demo, profile)
-            return {"attempts": attempts, "success": True, "steps": len(demo.action)}
-    return {"attempts": attempts, "success": False, "steps": 0}
+            return result
+    result = {"attempts": attempts, "success": False, "steps": 0}
+    (folder / f"{slot.episode_id}.attempts.json").write_text(json.dumps(result))
+    return result
 
 
 def write_demo_log(path: Path, slot: Slot, seed: int, demo, profile: Profile) -> None:
@@ -121,7 +126,6 @@ def run(ctx: StageContext) -> dict:
     for (slot, _, _), result in ctx.executor.map(collect_slot, [(s, ctx.profile, logs) for s in todo], desc="collect episodes"):
         if isinstance(result, BaseException):
             raise StageFailed(f"collect: episode {slot.episode_id} crashed: {result!r}") from result
-        (logs / f"{slot.episode_id}.attempts.json").write_text(json.dumps(result))
 
     results = {s.episode_id: json.loads((logs / f"{s.episode_id}.attempts.json").read_text()) for s in slots}
     attempts = list(itertools.chain.from_iterable(r["attempts"] for r in results.values()))

@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -46,6 +47,15 @@ def write_log(path: Path, steps: int = 30, fps: float = 12.5, episode_id: str | 
 def write_clip(path: Path, frames: int = 24, fps: float = 12.5, sidecar: dict | None = None) -> Path:
     write_video(path, np.stack([striped_frame(k) for k in range(frames)]), fps, sidecar)
     return path
+
+
+@pytest.fixture
+def one_thread():
+    """Tiny models on shared cores: one thread is faster than two that wait on each other."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture

@@ -7,14 +7,7 @@ from xskill.data.windows import PolicyWindows, to_torch
 from xskill.train.checkpoint import load_checkpoint
 from xskill.train.policy import train_policy
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny models on shared cores: one thread is faster than two that wait on each other."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest
 
 
 def smooth_episode(length: int, z_dim: int = 4) -> dict:

@@ -1,18 +1,10 @@
 import numpy as np
 import pytest
-import torch
 
 from xskill.config import SatParams
 from xskill.train.sat import split_episodes, train_sat
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny models on shared cores: one thread is faster than two that wait on each other."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest
 
 
 def two_skill_episodes(count: int, length: int = 20, seed: int = 0):

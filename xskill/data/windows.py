@@ -62,13 +62,13 @@ def window_indices(lengths: np.ndarray, obs_horizon: int, pred_horizon: int) -> 
     return obs_index, action_index
 
 
-class PolicyWindows:
-    def __init__(self, episodes: Sequence[Episode], obs_horizon: int, pred_horizon: int):
-        lengths = episode_lengths(episodes)
+class EpisodeArrays:
+    """Every step of every episode, concatenated: observations and z, one row per step."""
+
+    def __init__(self, episodes: Sequence[Episode]):
+        self.lengths = episode_lengths(episodes)
         self.obs = concat_obs(episodes)
-        self.action = np.concatenate([np.asarray(ep["action"], dtype=np.float32) for ep in episodes])
         self.z = np.concatenate([np.asarray(ep["z"], dtype=np.float32) for ep in episodes])
-        self.obs_index, self.action_index = window_indices(lengths, obs_horizon, pred_horizon)
 
     def __len__(self) -> int:
         return len(self.z)
@@ -78,12 +78,19 @@ class PolicyWindows:
         return {k: v.shape[1:] for k, v in self.obs.items()}
 
     @property
-    def action_dim(self) -> int:
-        return self.action.shape[1]
-
-    @property
     def z_dim(self) -> int:
         return self.z.shape[1]
+
+
+class PolicyWindows(EpisodeArrays):
+    def __init__(self, episodes: Sequence[Episode], obs_horizon: int, pred_horizon: int):
+        super().__init__(episodes)
+        self.action = np.concatenate([np.asarray(ep["action"], dtype=np.float32) for ep in episodes])
+        self.obs_index, self.action_index = window_indices(self.lengths, obs_horizon, pred_horizon)
+
+    @property
+    def action_dim(self) -> int:
+        return self.action.shape[1]
 
     def batch(self, indices: np.ndarray) -> dict[str, Any]:
         """-> {"obs": {key: (B, To, ...)}, "action": (B, Tp, A), "z": (B, D)} numpy arrays."""
@@ -95,24 +102,11 @@ class PolicyWindows:
         }
 
 
-class SkillAlignmentSamples:
+class SkillAlignmentSamples(EpisodeArrays):
     def __init__(self, episodes: Sequence[Episode]):
-        lengths = episode_lengths(episodes)
-        self.obs = concat_obs(episodes)
-        self.z = np.concatenate([np.asarray(ep["z"], dtype=np.float32) for ep in episodes])
-        self.episode_of = np.repeat(np.arange(len(episodes)), lengths)
+        super().__init__(episodes)
+        self.episode_of = np.repeat(np.arange(len(episodes)), self.lengths)
         self.z_lists = [np.asarray(ep["z"], dtype=np.float32) for ep in episodes]
-
-    def __len__(self) -> int:
-        return len(self.z)
-
-    @property
-    def obs_shapes(self) -> dict[str, tuple[int, ...]]:
-        return {k: v.shape[1:] for k, v in self.obs.items()}
-
-    @property
-    def z_dim(self) -> int:
-        return self.z.shape[1]
 
     def draw_skill_tokens(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """A fresh (episodes, n, D) draw of each episode's skill tokens."""

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from xskill.config import AugmentParams, SkillParams
+from xskill.config import AugmentParams, SkillParams, load_profile
 from xskill.data.augment import ClipAugmenter
 from xskill.data.clips import sample_clips
 from xskill.data.sources import ArrayFrameSource
@@ -57,6 +57,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    parser.add_argument("--profile", default=None, help="take the model, batch and image sizes from this profile")
     parser.add_argument("--batch-videos", type=int, default=2)
     parser.add_argument("--clips", type=int, default=50, help="clips sampled per video")
     parser.add_argument("--clip-frames", choices=["first_last", "all"], default="first_last")
@@ -66,14 +67,20 @@ def main() -> None:
     args = parser.parse_args()
 
     device = torch.device(args.device)
-    augment = AugmentParams()
-    params = SkillParams(
-        frames_per_video=args.clips,
-        clip_frames=args.clip_frames,
-        batch_videos=args.batch_videos,
-        iterations=1,
-        checkpoint_every=10**6,
-    )
+    if args.profile:
+        profile = load_profile(args.profile)
+        augment = profile.augment
+        params = profile.skill.model_copy(update={"iterations": 1, "checkpoint_every": 10**6})
+        args.batch_videos, args.clips = params.batch_videos, params.frames_per_video
+    else:
+        augment = AugmentParams()
+        params = SkillParams(
+            frames_per_video=args.clips,
+            clip_frames=args.clip_frames,
+            batch_videos=args.batch_videos,
+            iterations=1,
+            checkpoint_every=10**6,
+        )
     # Two embodiments with enough videos for the timed steps plus one warm-up step.
     per_embodiment = args.batch_videos * ((args.steps + 2) // 2)
     sources = {

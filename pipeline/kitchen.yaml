@@ -22,17 +22,20 @@ skill:
   ff: 512
   prototypes: 128
   batch_videos: 8
-  iterations: 25
+  # ~38 steps per iteration (300 videos / 8); one step is ~6 s on this 2-core CPU.
+  iterations: 8
   embed_batch: 256
 sat:
   tokens: 100
   layers: 4
-  epochs: 40
+  # An epoch is every robot frame (~50k, ~195 steps of ~2 s here): three epochs fit the machine.
+  epochs: 3
   batch: 256
 policy:
   obs: state
-  down_dims: [128, 256, 512]
-  epochs: 60
+  # 64/128/256 costs 0.5-0.7 s per step of 256 here; 128/256/512 costs ten times more (~6 s).
+  down_dims: [64, 128, 256]
+  epochs: 12
   batch: 256
 eval:
   max_steps: 400

@@ -2,7 +2,8 @@
 
     python bench/bench_io.py [--episodes 8] [--steps 200] [--size 128]
 
-- MCAP ingest (the ingest stage, one process) vs reading the same messages + decoding the JPEGs.
+- MCAP ingest (the ingest stage, one process) vs reading the same messages (every topic ingest
+  reads) + decoding the JPEGs.
 - Video ingest vs a bare cv2.VideoCapture decode of the same files.
 - Batched augmentation (frames/s) and random window reads from the episode store (windows/s).
 """
@@ -22,7 +23,7 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from mcap.reader import make_reader
 from rich.console import Console
 
-from xskill.config import load_profile
+from xskill.config import TopicMap, load_profile
 from xskill.data.augment import ClipAugmenter
 from xskill.engine.executor import LocalExecutor
 from xskill.engine.pipeline import Pipeline
@@ -81,11 +82,15 @@ def kornia_baseline(params):
 
 
 def bare_mcap(paths: list[Path]) -> None:
+    """Read every message ingest reads (all the topic map's topics) and decode the JPEGs."""
+    topics = TopicMap()
+    image_topic = topics.image
     for path in paths:
         with open(path, "rb") as f:
-            for _, _, message in make_reader(f).iter_messages(topics=["/camera/front/image"]):
-                img = CompressedImage.FromString(message.data)
-                cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR)
+            for _, channel, message in make_reader(f).iter_messages(topics=list(topics.model_dump().values())):
+                if channel.topic == image_topic:
+                    img = CompressedImage.FromString(message.data)
+                    cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR_RGB)
 
 
 def bare_video(paths: list[Path]) -> None:
@@ -126,9 +131,9 @@ def main() -> None:
             ("video ingest", lambda: bare_video(videos), ([], videos), "bare cv2.VideoCapture"),
         ]:
             bare = timed(bare_fn)
-            for workers in (1, 2):
+            for workers in (1, 2):  # engine.workers: decode threads (and render processes)
                 ingest = run_ingest(work / f"run-{name[0]}{workers}", *run_args, workers)
-                print(f"{name} ({workers} worker process{'es' if workers > 1 else ''}): {frames / ingest:.0f} frames/s "
+                print(f"{name} (engine.workers={workers}): {frames / ingest:.0f} frames/s "
                       f"vs {what} (1 process) {frames / bare:.0f} frames/s -> ratio {bare / ingest:.2f} (target >= 0.7)")
 
         params = load_profile("kitchen").augment  # the paper's 124 px -> 112 px crop

@@ -12,7 +12,7 @@ import multiprocessing
 import os
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from typing import Any, Protocol
 
 from rich.progress import (
@@ -63,8 +63,8 @@ def _init_worker() -> None:
         pass
 
 
-class LocalExecutor:
-    """A process pool on this machine (`workers` processes); workers=1 runs inline."""
+class _OrderedExecutor:
+    """The shared half of the executors: ordered results, errors as values, a progress bar."""
 
     def __init__(self, workers: int = 1, show_progress: bool = True):
         self.workers = max(1, workers)
@@ -87,9 +87,7 @@ class LocalExecutor:
                 except Exception as exc:
                     yield item, exc
             return
-        # forkserver: workers start clean (no inherited threads or GL contexts) and start fast.
-        context = multiprocessing.get_context("forkserver")
-        with ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_worker) as pool:
+        with self._pool() as pool:
             in_flight: deque[tuple[Any, Future]] = deque()
             queue = iter(items)
             while True:
@@ -101,6 +99,23 @@ class LocalExecutor:
                 item, future = in_flight.popleft()
                 exc = future.exception()
                 yield item, exc if exc is not None else future.result()
+
+
+class LocalExecutor(_OrderedExecutor):
+    """A process pool on this machine (`workers` processes); workers=1 runs inline."""
+
+    def _pool(self) -> ProcessPoolExecutor:
+        # forkserver: workers start clean (no inherited threads or GL contexts) and start fast.
+        context = multiprocessing.get_context("forkserver")
+        return ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_worker)
+
+
+class ThreadExecutor(_OrderedExecutor):
+    """Threads of this process, for work that releases the GIL (image and video decoding) and
+    returns big arrays: nothing is copied between processes."""
+
+    def _pool(self) -> ThreadPoolExecutor:
+        return ThreadPoolExecutor(self.workers)
 
 
 _END = object()

@@ -10,6 +10,7 @@ which one changed.
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 import importlib
 import json
@@ -108,6 +109,13 @@ def _module_file(root: Path, name: str) -> Path | None:
 
 def _imports(path: Path, module: str) -> set[str]:
     """Modules of the same top-level package imported by one source file (absolute and relative)."""
+    st = path.stat()
+    return _parsed_imports(path, module, st.st_size, st.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=1024)
+def _parsed_imports(path: Path, module: str, size: int, mtime_ns: int) -> frozenset[str]:
+    """Parsing is most of the cost of a code hash: done once per version of a file (size, mtime)."""
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     found: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text())):
@@ -121,7 +129,7 @@ def _imports(path: Path, module: str) -> set[str]:
             found.add(base)
             found |= {f"{base}.{a.name}" for a in node.names}
     top = module.split(".")[0]
-    return {m for m in found if m == top or m.startswith(top + ".")}
+    return frozenset(m for m in found if m == top or m.startswith(top + "."))
 
 
 def code_hash(module: str) -> str:

@@ -7,11 +7,15 @@
 
 Frames are chunked in blocks of `chunk_frames` along time (never one frame per chunk: 10x slower
 to write), so a window of a few frames decompresses one or two chunks, not the whole episode.
-Writes are buffered to whole chunks; the store is only complete after `close()`.
+Low-dimensional keys (a vector per frame) take LOW_DIM_CHUNK_FRAMES per chunk: in 32-frame chunks
+a joint vector makes 2 KB files, thousands of them, which cost more to write than the images.
+Writes go out in whole chunks from a background thread; the store is only complete after `close()`.
 """
 
 from __future__ import annotations
 
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -20,17 +24,29 @@ import zarr
 from zarr.codecs import ZstdCodec
 
 FORMAT_VERSION = 1
-FLUSH_BYTES = 64 << 20
+# zstd level 1: on rendered kitchen frames it compresses 1.9x faster than level 3 (10.7k vs
+# 5.8k frames/s of 128 px) for 11 % more bytes (5.5x vs 6.2x smaller than raw).
+COMPRESSOR = ZstdCodec(level=1)
+LOW_DIM_CHUNK_FRAMES = 4096
+FLUSH_BYTES = 8 << 20
+MAX_QUEUED_WRITES = 4
 
 
 class EpisodeStore:
-    def __init__(self, group: zarr.Group, writable: bool):
+    def __init__(self, group: zarr.Group, arrays: dict[str, zarr.Array] | None = None):
+        """`arrays`: the data arrays to write to (a store opened for reading has none)."""
         self.group = group
-        self.writable = writable
+        self.writable = arrays is not None
         self.features: dict[str, dict[str, Any]] = dict(group.attrs["features"])
         self.fps: float = float(group.attrs["fps"])
         self._ends: list[int] = [int(e) for e in group["meta/episode_ends"][:]]
-        self._pending: dict[str, list[np.ndarray]] = {k: [] for k in self.features}
+        self._tails: dict[str, np.ndarray] = {}  # per key: frames after the last whole chunk
+        self._ready: dict[str, list[np.ndarray]] = {k: [] for k in self.features}  # whole chunks
+        self._writes: deque[Future] = deque()
+        self._writer: ThreadPoolExecutor | None = None
+        # The Array objects create() made, not reopened ones: the write_empty_chunks setting lives
+        # in the object, not in the metadata; and each knows its own length after an append.
+        self._arrays = arrays or {}
 
     # -- creation and opening --------------------------------------------------------------
     @classmethod
@@ -39,19 +55,21 @@ class EpisodeStore:
     ) -> EpisodeStore:
         """features: key -> (per-frame shape, dtype). Fails if the store already exists."""
         group = zarr.open_group(str(path), mode="w-")
-        spec = {}
+        spec, arrays = {}, {}
         for key, (shape, dtype) in features.items():
-            group.create_array(
+            arrays[key] = group.create_array(
                 f"data/{key}",
                 shape=(0, *shape),
-                chunks=(chunk_frames, *shape),
+                chunks=(chunk_frames if len(shape) > 1 else LOW_DIM_CHUNK_FRAMES, *shape),
                 dtype=dtype,
-                compressors=ZstdCodec(level=3),
+                compressors=COMPRESSOR,
+                # Zarr otherwise scans every chunk to skip all-zero ones: 4x slower appends.
+                config={"write_empty_chunks": True},
             )
             spec[key] = {"shape": list(shape), "dtype": str(np.dtype(dtype))}
         group.create_array("meta/episode_ends", shape=(0,), chunks=(4096,), dtype="int64")
         group.attrs.update({"fps": float(fps), "features": spec, "format_version": FORMAT_VERSION})
-        return cls(group, writable=True)
+        return cls(group, arrays)
 
     @classmethod
     def open(cls, path: Path) -> EpisodeStore:
@@ -61,11 +79,15 @@ class EpisodeStore:
         group = zarr.open_group(str(path), mode="r")
         if group.attrs.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"{path}: not an xskill episode store (format {group.attrs.get('format_version')})")
-        return cls(group, writable=False)
+        return cls(group)
 
     # -- writing --------------------------------------------------------------------------
     def add_episode(self, arrays: dict[str, np.ndarray]) -> int:
-        """Append one episode; every feature must be present with the same length."""
+        """Append one episode; every feature must be present with the same length.
+
+        The arrays are compressed and written by a background thread while the caller prepares
+        the next episode; they must not be modified afterwards. Errors surface here or in close().
+        """
         if set(arrays) != set(self.features):
             raise ValueError(f"episode keys {sorted(arrays)} differ from the store's {sorted(self.features)}")
         lengths = {k: len(v) for k, v in arrays.items()}
@@ -75,32 +97,61 @@ class EpisodeStore:
             expected = tuple(self.features[key]["shape"])
             if tuple(value.shape[1:]) != expected:
                 raise ValueError(f"'{key}' has frame shape {tuple(value.shape[1:])}, store expects {expected}")
-            self._pending[key].append(np.asarray(value, dtype=self.features[key]["dtype"]))
+        for key, value in arrays.items():
+            self._append(key, np.asarray(value, dtype=self.features[key]["dtype"]))
         self._ends.append((self._ends[-1] if self._ends else 0) + next(iter(lengths.values())))
-        self._flush(final=False)
         return len(self._ends) - 1
 
-    def _flush(self, final: bool) -> None:
-        """Write buffered frames in blocks of whole chunks once a key holds FLUSH_BYTES (or at
-        close): few large appends, and no chunk is ever compressed twice."""
-        for key, parts in self._pending.items():
-            pending = sum(p.nbytes for p in parts)
-            if not parts or (not final and pending < FLUSH_BYTES):
-                continue
-            block = np.concatenate(parts) if len(parts) > 1 else parts[0]
-            arr = self.group[f"data/{key}"]
-            keep = 0 if final else min((arr.shape[0] + len(block)) % arr.chunks[0], len(block))
-            if len(block) > keep:
-                arr.append(block[: len(block) - keep])
-            self._pending[key] = [block[len(block) - keep :]] if keep else []
+    def _append(self, key: str, value: np.ndarray) -> None:
+        """Collect whole chunks straight from the episode's array (the frames after the last whole
+        chunk wait for the next episode, so no chunk is ever compressed twice) and hand them to
+        the writer once a key holds FLUSH_BYTES: few appends, as each one rewrites metadata."""
+        chunk = self._arrays[key].chunks[0]
+        tail = self._tails.pop(key, None)
+        if tail is not None:
+            head = np.concatenate([tail, value[: chunk - len(tail)]])
+            value = value[chunk - len(tail) :]
+            if len(head) < chunk:  # a very short episode: the chunk is still not full
+                self._tails[key] = head
+                return
+            self._ready[key].append(head)
+        whole = len(value) - len(value) % chunk
+        if whole:
+            self._ready[key].append(value[:whole])
+        if whole < len(value):
+            self._tails[key] = value[whole:].copy()  # a copy, so the episode's array can be freed
+        if sum(block.nbytes for block in self._ready[key]) >= FLUSH_BYTES:
+            self._queue_write(key)
+
+    def _queue_write(self, key: str) -> None:
+        blocks, self._ready[key] = self._ready[key], []
+        if not blocks:
+            return
+        if self._writer is None:  # one thread: blocks are appended in order
+            self._writer = ThreadPoolExecutor(1, thread_name_prefix="episode-store")
+        self._writes.append(self._writer.submit(_write_blocks, self._arrays[key], blocks))
+        while len(self._writes) > MAX_QUEUED_WRITES:  # bounds the frames held in memory
+            self._writes.popleft().result()
 
     def close(self) -> None:
-        if self.writable:
-            self._flush(final=True)
-            ends = self.group["meta/episode_ends"]
-            ends.resize((len(self._ends),))
-            if self._ends:
-                ends[:] = np.asarray(self._ends, dtype=np.int64)
+        if not self.writable:
+            return
+        try:
+            for key, tail in self._tails.items():
+                self._ready[key].append(tail)
+            self._tails.clear()
+            for key in self._ready:
+                self._queue_write(key)
+            while self._writes:
+                self._writes.popleft().result()
+        finally:
+            if self._writer is not None:
+                self._writer.shutdown(wait=True, cancel_futures=True)
+                self._writer = None
+        ends = self.group["meta/episode_ends"]
+        ends.resize((len(self._ends),))
+        if self._ends:
+            ends[:] = np.asarray(self._ends, dtype=np.int64)
 
     def __enter__(self) -> EpisodeStore:
         return self
@@ -137,6 +188,16 @@ class EpisodeStore:
         indices = np.asarray(indices)
         lo, hi = int(indices.min()), int(indices.max()) + 1
         return self.window(episode, key, lo, hi)[indices - lo]
+
+
+def _write_blocks(array: zarr.Array, blocks: list[np.ndarray]) -> None:
+    """Append consecutive blocks with one resize (each resize rewrites the array's metadata) and
+    without concatenating them first (a copy of every frame)."""
+    start = array.shape[0]
+    array.resize((start + sum(len(b) for b in blocks), *array.shape[1:]))
+    for block in blocks:
+        array[start : start + len(block)] = block
+        start += len(block)
 
 
 class ImageSource:

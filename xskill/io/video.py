@@ -39,24 +39,36 @@ def read_video(path: Path, max_side: int | None = None) -> Video:
     if not capture.isOpened():
         raise VideoError(f"{path}: OpenCV cannot open this file as a video")
     fps = capture.get(cv2.CAP_PROP_FPS) or 0.0
-    frames, stamps = [], []
+    # Frames are colour-converted straight into one growing array: no per-frame copies to stack.
+    frames: np.ndarray | None = None
+    count, stamps = 0, []
     try:
         while True:
             ok, frame = capture.read()
             if not ok:
                 break
             stamps.append(capture.get(cv2.CAP_PROP_POS_MSEC) / 1000.0)
-            frames.append(fit_max_side(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB), max_side))
+            frame = fit_max_side(frame, max_side)
+            if frames is None:
+                capacity = max(int(capture.get(cv2.CAP_PROP_FRAME_COUNT)), 1)  # an estimate in some containers
+                frames = np.empty((capacity, *frame.shape), np.uint8)
+            elif frame.shape != frames.shape[1:]:
+                raise VideoError(f"{path}: frame size changes at frame {count} ({frame.shape[:2]} after {frames.shape[1:3]})")
+            if count == len(frames):
+                frames = np.concatenate([frames, np.empty_like(frames)])
+            cv2.cvtColor(frame, cv2.COLOR_BGR2RGB, dst=frames[count])
+            count += 1
     finally:
         capture.release()
-    if not frames:
+    if frames is None:
         raise VideoError(f"{path}: the video has no decodable frames")
     if fps <= 0:
         raise VideoError(f"{path}: the container reports no frame rate")
+    frames = frames[:count] if count > len(frames) // 2 else frames[:count].copy()
     timestamps = np.asarray(stamps, dtype=np.float64)
     if not np.all(np.diff(timestamps) > 0):  # some containers report no per-frame times
-        timestamps = np.arange(len(frames)) / fps
-    return Video(path, np.stack(frames), timestamps, float(fps), read_sidecar(path))
+        timestamps = np.arange(count) / fps
+    return Video(path, frames, timestamps, float(fps), read_sidecar(path))
 
 
 def fit_max_side(frame: np.ndarray, max_side: int | None) -> np.ndarray:

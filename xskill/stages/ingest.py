@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from xskill.config import CameraParams, IngestParams
+from xskill.engine.executor import ThreadExecutor
 from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.io.episode_store import EpisodeStore
 from xskill.io.files import find_files, sha256_file
@@ -33,19 +34,48 @@ class LoadedEpisode:
     record: EpisodeRecord
 
 
-def load_teleop(job: tuple[Path, IngestParams, SphereJob | None]) -> LoadedEpisode:
-    path, params, sphere = job
+def decode_jpegs(path: Path, topic: str, images: list[bytes], max_side: int | None) -> np.ndarray:
+    """All of an episode's images, decoded straight into one array."""
+    first = fit_max_side(_decode_image(path, topic, images, 0), max_side)
+    frames = np.empty((len(images), *first.shape), np.uint8)
+    frames[0] = first
+    for step in range(1, len(images)):
+        frame = fit_max_side(_decode_image(path, topic, images, step), max_side)
+        if frame.shape != first.shape:
+            raise TeleopLogError(f"{path}: image size changes within the episode (step {step}: {frame.shape[:2]}, step 0: {first.shape[:2]})")
+        frames[step] = frame
+    return frames
+
+
+def _decode_image(path: Path, topic: str, images: list[bytes], step: int) -> np.ndarray:
+    frame = cv2.imdecode(np.frombuffer(images[step], np.uint8), cv2.IMREAD_COLOR_RGB)
+    if frame is None:
+        raise TeleopLogError(f"{path}: image message at step {step} on '{topic}' does not decode")
+    return frame
+
+
+def teleop_record(log: TeleopEpisode) -> EpisodeRecord:
+    tasks, ends = log.completed_tasks()
+    meta = log.metadata
+    return EpisodeRecord(
+        id=str(meta.get("episode_id", log.path.stem)),
+        embodiment=str(meta.get("embodiment", ROBOT)),
+        index=-1,
+        source=str(log.path),
+        source_sha256=sha256_file(log.path),
+        fps=log.fps,
+        length=len(log.images),
+        tasks=tasks,
+        task_ends=ends,
+        split=str(meta.get("split", "train")),
+    )
+
+
+def load_teleop(job: tuple[Path, IngestParams]) -> LoadedEpisode:
+    path, params = job
     log = read_teleop_log(path, params.topics)
-    frames = []
-    for step, data in enumerate(log.images):
-        frame = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR_RGB)
-        if frame is None:
-            raise TeleopLogError(f"{path}: image message at step {step} on '{params.topics.image}' does not decode")
-        frames.append(fit_max_side(frame, params.max_resolution))
-    if len({f.shape for f in frames}) != 1:
-        raise TeleopLogError(f"{path}: image size changes within the episode")
     arrays = {
-        "image": np.stack(frames),
+        "image": decode_jpegs(path, params.topics.image, log.images, params.max_resolution),
         "timestamp": (log.timestamps_ns - log.timestamps_ns[0]) / 1e9,
         "qpos": log.qpos,
         "qvel": log.qvel,
@@ -53,23 +83,7 @@ def load_teleop(job: tuple[Path, IngestParams, SphereJob | None]) -> LoadedEpiso
     }
     if log.sim_state is not None:
         arrays["sim_state"] = log.sim_state
-    tasks, ends = log.completed_tasks()
-    meta = log.metadata
-    record = EpisodeRecord(
-        id=str(meta.get("episode_id", path.stem)),
-        embodiment=str(meta.get("embodiment", ROBOT)),
-        index=-1,
-        source=str(path),
-        source_sha256=sha256_file(path),
-        fps=log.fps,
-        length=len(frames),
-        tasks=tasks,
-        task_ends=ends,
-        split=str(meta.get("split", "train")),
-    )
-    if sphere is not None and log.sim_state is not None:
-        render_sphere_video(log, record, sphere)
-    return LoadedEpisode(arrays, record)
+    return LoadedEpisode(arrays, teleop_record(log))
 
 
 @dataclass(frozen=True)
@@ -84,28 +98,34 @@ class SphereJob:
 _SPHERE_RENDERERS: dict[tuple, object] = {}
 
 
-def render_sphere_video(log: TeleopEpisode, record: EpisodeRecord, job: SphereJob) -> Path:
+def render_sphere_video(job: tuple[Path, IngestParams, SphereJob]) -> Path | None:
     """The other embodiment of the same episode: the log's simulator states replayed with the arm
-    hidden and a sphere at the gripper, written as a video so it takes the real-video path."""
+    hidden and a sphere at the gripper, written as a video so it takes the real-video path.
+    None for a log without simulator state (a real robot's)."""
     from xskill.sim.render import SceneRenderer
     from xskill.sim.sphere import load_sphere_model
 
-    key = (job.size, job.camera)
+    path, params, sphere = job
+    log = read_teleop_log(path, params.topics)
+    if log.sim_state is None:
+        return None
+    record = teleop_record(log)
+    key = (sphere.size, sphere.camera)
     if key not in _SPHERE_RENDERERS:  # one GL context per worker process
-        _SPHERE_RENDERERS[key] = SceneRenderer(load_sphere_model(), job.size, job.camera)
+        _SPHERE_RENDERERS[key] = SceneRenderer(load_sphere_model(), sphere.size, sphere.camera)
     try:
         frames = _SPHERE_RENDERERS[key].render_states(log.sim_state)
     except ValueError as exc:
         raise TeleopLogError(f"{log.path}: cannot replay its simulator state in the kitchen model: {exc}") from exc
-    path = job.folder / f"{record.id}.mp4"
+    video = sphere.folder / f"{record.id}.mp4"
     sidecar = {"episode_id": record.id, "embodiment": HUMAN, "split": record.split,
                "tasks": record.tasks, "task_ends": record.task_ends, "rendered_from": str(log.path)}
-    write_video(path, frames, log.fps, sidecar)
-    return path
+    write_video(video, frames, log.fps, sidecar)
+    return video
 
 
 def load_video(job: tuple[Path, IngestParams]) -> LoadedEpisode:
-    path, params, _ = job
+    path, params = job
     video = read_video(path, params.max_resolution)
     side = video.sidecar
     tasks = [str(t) for t in side.get("tasks", [])]
@@ -173,18 +193,22 @@ def run(ctx: StageContext) -> dict:
     if not logs and not videos:
         raise StageFailed("ingest: no inputs; give --teleop/--videos or set ingest.teleop / ingest.videos")
 
+    rejected: dict[str, str] = {}
+
+    def reject(path: Path, error: BaseException) -> None:
+        if not isinstance(error, TeleopLogError | VideoError | ValueError | OSError):
+            raise error  # a bug, not bad input: fail loudly with the traceback
+        rejected[str(path)] = str(error)
+        ctx.console.print(f"[red]rejected[/] {error}")
+
+    # Decoding runs in threads of this process: OpenCV releases the GIL, and the frames go to the
+    # store's writer thread without being copied between processes.
+    decoder = ThreadExecutor(ctx.profile.engine.workers, show_progress=not ctx.console.quiet)
     writer = StoreWriter(ctx.out)
     records: list[EpisodeRecord] = []
-    rejected: list[tuple[str, str]] = []
-    sphere = None
-    if params.render_sphere:
-        sphere = SphereJob(ctx.out / "sphere_videos", ctx.profile.sim.render_size, ctx.profile.sim.camera)
-        sphere.folder.mkdir()
-    for loader, paths, desc in [(load_teleop, logs, "teleop logs"), (load_video, videos, "videos")]:
-        if loader is load_video and sphere is not None:  # the re-renders take the real-video path
-            paths = sorted(sphere.folder.glob("*.mp4")) + paths
-        items = [(p, params, sphere) for p in paths]
-        for (path, _, _), result in ctx.executor.map(loader, items, desc=f"ingest {desc}"):
+
+    def ingest(loader, paths: list[Path], desc: str) -> None:
+        for (path, _), result in decoder.map(loader, [(p, params) for p in paths], desc=f"ingest {desc}"):
             if not isinstance(result, BaseException):
                 try:
                     result.record.index = writer.add(result)
@@ -192,19 +216,31 @@ def run(ctx: StageContext) -> dict:
                     continue
                 except ValueError as exc:
                     result = exc
-            if not isinstance(result, TeleopLogError | VideoError | ValueError | OSError):
-                raise result  # a bug, not bad input: fail loudly with the traceback
-            rejected.append((str(path), str(result)))
-            ctx.console.print(f"[red]rejected[/] {result}")
+            reject(path, result)
+
+    sphere_videos: dict[str, Path] = {}  # log -> its re-render
+    if params.render_sphere:  # CPU-heavy and returns only a path: worker processes
+        sphere = SphereJob(ctx.out / "sphere_videos", ctx.profile.sim.render_size, ctx.profile.sim.camera)
+        sphere.folder.mkdir()
+        jobs = [(p, params, sphere) for p in logs]
+        for (path, _, _), result in ctx.executor.map(render_sphere_video, jobs, desc="render sphere videos"):
+            if isinstance(result, BaseException):
+                reject(path, result)
+            elif result is not None:
+                sphere_videos[str(path)] = result
+    ingest(load_teleop, [p for p in logs if str(p) not in rejected], "teleop logs")
+    # A log rejected in either pass loses both of its embodiments.
+    renders = [video for log, video in sphere_videos.items() if log not in rejected]
+    ingest(load_video, renders + videos, "videos")
     writer.close(required=(ROBOT, HUMAN))
 
     if rejected and not params.skip_bad:
-        listing = "\n".join(f"  {why}" for _, why in rejected)
+        listing = "\n".join(f"  {why}" for why in rejected.values())
         raise StageFailed(f"ingest: {len(rejected)} bad input file(s), nothing committed (use --skip-bad to ingest the rest):\n{listing}")
     if not records:
         raise StageFailed("ingest: every input was rejected")
     write_episodes(ctx.out / "episodes.parquet", records)
-    (ctx.out / "report.md").write_text(ingest_report(records, rejected))
+    (ctx.out / "report.md").write_text(ingest_report(records, list(rejected.items())))
     return {
         "robot_episodes": sum(r.embodiment == ROBOT for r in records),
         "human_episodes": sum(r.embodiment == HUMAN for r in records),

@@ -124,6 +124,7 @@ class Operator:
         self.ik = ArmIK(env.model, rest_posture=REST_POSTURE)
         self.speed_scale = 1.0
         self.arm_target = self.data.qpos[:N_ARM_JOINTS].copy()
+        self.start_posture = self.arm_target.copy()
         self._previous_target = self.arm_target.copy()
         # Seconds of velocity by which a target must lead to overcome the joint damping: the
         # servo's torque kp * (target - q) has to supply damping * velocity while moving.
@@ -262,14 +263,19 @@ class Operator:
             self.exit_offset = np.zeros(3)
             yield from self.move(phase, [exit_point], self.reference_rotation, speed, tolerance=0.03, max_settle=0,
                                  joint_step=TRANSIT_JOINT_STEP)
-        # A direct swing, else one by way of a posture with the hand out in front.
-        goal = self._plan_posture(self.arm_target, position, rotation)
+        # A direct swing, else one by way of a posture with the hand out in front. The goal
+        # posture is planned from the start posture, whatever the arm's shape after the last
+        # task: from there every first sub-task succeeds, while a posture inherited from a
+        # previous task can end up in a shape that cannot finish the next.
+        goal = self._plan_posture(self.start_posture, position, rotation)
         if goal is not None:
             via = 0.5 * (self.arm_target + goal) + self.rng.normal(0.0, spread, size=N_ARM_JOINTS)
-            if not self._sweep_collides([via, goal]):
-                yield from self._joint_move(phase, [via, goal])
-                yield from self._arrive(phase, position, rotation, speed)
-                return
+            # Or back by way of the start posture: out from under an open door, say.
+            for path in ([via, goal], [self.start_posture, goal]):
+                if not self._sweep_collides(path):
+                    yield from self._joint_move(phase, path)
+                    yield from self._arrive(phase, position, rotation, speed)
+                    return
         for clear in self._clear_postures:
             goal = self._plan_posture(clear, position, rotation)
             if goal is not None and not self._sweep_collides([clear, goal]):

@@ -25,7 +25,8 @@ KNOB_TWIST_LEAD = 0.5  # rad the wrist twists ahead of the knob: the grip wedges
 # the kettle handle is low and near, the light lever and knobs at shoulder height.
 KETTLE_PITCH = -0.9
 LIGHT_PITCH = 0.0
-KNOB_PITCH = -0.1
+BOTTOM_KNOB_PITCH = -0.25
+TOP_KNOB_PITCH = 0.2
 
 
 def yaw_of(direction: np.ndarray) -> float:
@@ -99,8 +100,9 @@ def open_hinge_cabinet(op: Operator) -> Iterator[Command]:
     # stretched arm, and one finger pad takes part of the pull by its normal force.
     yield from pull_door(op, "hinge_cabinet", "right_hinge_cabinet", "hingerightdoor", "hinge_site2",
                          opening=1.0, target=op.vary(1.2, 1.26), pitch=0.0, yaw_offset=0.4, max_lag=0.02)
-    # Leave downwards: below the open door (z > 2.4) the arm is free to swing anywhere.
-    op.exit_offset = np.array([0.0, -0.05, -0.2])
+    # Leave downwards and back towards the robot: from under the open door (z > 2.4) and out of
+    # its swing the arm is free to move anywhere; straight down leaves the wrist at its edge.
+    op.exit_offset = np.array([0.0, -0.15, -0.2])
 
 
 def pull_door(op: Operator, task: str, joint: str, door_body: str, handle_site: str,
@@ -154,12 +156,12 @@ def pull_door(op: Operator, task: str, joint: str, door_body: str, handle_site: 
     op.exit_offset = np.array([0.0, 0.0, 0.04])
 
 
-def turn_knob(task: str, knob_site: str, joint: str) -> Callable[[Operator], Iterator[Command]]:
+def turn_knob(task: str, knob_site: str, joint: str, pitch: float) -> Callable[[Operator], Iterator[Command]]:
     """Grip the knob's bar and twist the wrist about the knob's axis (world +y)."""
 
     def plan(op: Operator) -> Iterator[Command]:
         # Yawed slightly right: the straight-on pose leaves the wrist at its limit mid-turn.
-        rotation = gripper_rotation(yaw=-0.2, pitch=KNOB_PITCH)
+        rotation = gripper_rotation(yaw=-0.2, pitch=pitch)
         approach = rotation[:, 2]
         centre = op.jitter(op.site(knob_site), contact=True)
         grasp = centre - KNOB_GRASP_DEPTH * approach
@@ -197,6 +199,7 @@ SKILLS: dict[str, Callable[[Operator], Iterator[Command]]] = {
     "light_switch": switch_light,
     "slide_cabinet": open_slide_cabinet,
     "hinge_cabinet": open_hinge_cabinet,
-    "bottom_burner": turn_knob("bottom_burner", "knob2_site", "knob_Joint_2"),
-    "top_burner": turn_knob("top_burner", "knob4_site", "knob_Joint_4"),
+    "bottom_burner": turn_knob("bottom_burner", "knob2_site", "knob_Joint_2", pitch=BOTTOM_KNOB_PITCH),
+    # Pitched up: the forearm passes below the right hinge door's swing, open or not.
+    "top_burner": turn_knob("top_burner", "knob4_site", "knob_Joint_4", pitch=TOP_KNOB_PITCH),
 }

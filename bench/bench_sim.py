@@ -122,7 +122,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=120, help="teleop episodes for the reliability table")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-steps", type=int, default=280, help="step budget per demonstration")
+    parser.add_argument("--max-steps", type=int, default=400, help="step budget per demonstration (the profiles use 400)")
     args = parser.parse_args()
     states = demonstrate(["microwave", "kettle"], seed=0).sim_state
     bench_rerender(states)

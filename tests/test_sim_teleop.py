@@ -20,6 +20,15 @@ def test_each_task_succeeds(task):
         assert attempt.success and attempt.reason == "" and 0 < attempt.steps < len(demo)
 
 
+@pytest.mark.parametrize("task", ["light_switch", "slide_cabinet", "kettle"])
+def test_tasks_after_the_hinge_door_is_open(task):
+    # The open door stands in the way of the arm's usual paths to these; before the transits
+    # planned from the start posture and the hinge exit out of the door's swing, they failed
+    # in most demonstrations (bench/bench_sim.py).
+    demos = [demonstrate(["hinge_cabinet", task], seed=seed, max_steps=400) for seed in range(5)]
+    assert sum(demo.success for demo in demos) >= 4, [demo.task_attempts for demo in demos]
+
+
 def test_two_task_demo_arrays_and_determinism():
     first = demonstrate(["light_switch", "slide_cabinet"], seed=5)
     again = demonstrate(["light_switch", "slide_cabinet"], seed=5)

@@ -25,7 +25,7 @@ KNOB_TWIST_LEAD = 0.5  # rad the wrist twists ahead of the knob: the grip wedges
 # the kettle handle is low and near, the light lever and knobs at shoulder height.
 KETTLE_PITCH = -0.9
 LIGHT_PITCH = 0.0
-BOTTOM_KNOB_PITCH = -0.25
+BOTTOM_KNOB_PITCH = -0.1
 TOP_KNOB_PITCH = 0.2
 
 
@@ -84,7 +84,9 @@ def open_slide_cabinet(op: Operator) -> Iterator[Command]:
     rotation = gripper_rotation(pitch=-0.1, roll=np.pi / 2)
     handle = op.jitter(op.site("slide_site"), contact=True) + np.array([0, 0, op.vary(-0.05, 0.05)])
     start = handle + np.array([-0.055, -0.03, 0.0])
-    yield from op.transit("slide_cabinet:reach", op.jitter(start + np.array([0.0, -0.08, 0.0])),
+    # The pre-pose stands back, up and right of the push start: its wrist stays clear of the right
+    # hinge door when that is open, and the approach comes in along the handle.
+    yield from op.transit("slide_cabinet:reach", op.jitter(start + np.array([0.04, -0.14, 0.06])),
                           rotation, TRANSIT_SPEED, GRIPPER_CLOSED)
     yield from op.hesitate("slide_cabinet:reach")
     yield from op.move("slide_cabinet:approach", [start], rotation, APPROACH_SPEED, tolerance=0.008, max_settle=6)

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from xskill.cli import app
 from xskill.config import load_profile
-from xskill.data.augment import ClipAugmenter
+from xskill.data.augment import ClipAugmenter, random_crop
 from xskill.data.frames import resample_indices, speed_up
 from xskill.io.episode_store import EpisodeStore
 from xskill.io.tables import read_episodes
@@ -95,6 +95,51 @@ def test_augmentation_is_consistent_within_a_clip_and_differs_across_clips():
     for clip in out:  # identical input frames stay identical within a clip
         assert torch.allclose(clip, clip[0].expand_as(clip), atol=1e-5)
     assert not torch.allclose(out[0], out[1])  # independent draws across clips
+
+
+def test_random_crop_takes_one_window_per_clip():
+    rows, cols = np.meshgrid(np.arange(20), np.arange(20), indexing="ij")
+    frame = np.stack([rows, cols, rows + cols], -1).astype(np.uint8)  # each pixel names its place
+    clips = torch.from_numpy(np.broadcast_to(frame, (32, 3, 20, 20, 3)).copy())
+    out = random_crop(clips, 12, torch.Generator().manual_seed(0))
+    assert out.shape == (32, 3, 3, 12, 12)
+    tops, lefts = out[:, :, 0, 0, 0], out[:, :, 1, 0, 0]
+    assert (tops == tops[:, :1]).all() and (lefts == lefts[:, :1]).all()  # one window per clip
+    assert tops.max() <= 8 and lefts.max() <= 8 and len(set(tops[:, 0].tolist())) > 3
+    for clip, top, left in zip(out, tops[:, 0], lefts[:, 0], strict=True):
+        window = torch.from_numpy(frame[top : top + 12, left : left + 12]).permute(2, 0, 1)
+        assert torch.equal(clip[0], window)
+
+
+def _augment_only(jitter, grayscale_p=0.0):
+    """Mid-range frames (no clipping) through one kind of augmentation, un-normalised back to [0, 1]."""
+    overrides = ["augment.size=40", "augment.crop=40", "augment.blur_p=0", f"augment.grayscale_p={grayscale_p}",
+                 "augment.jitter_p=1", f"augment.jitter={list(jitter)}"]
+    params = load_profile("tiny", overrides).augment
+    clips = torch.from_numpy(np.random.default_rng(1).integers(90, 165, (8, 2, 40, 40, 3), dtype=np.uint8))
+    augmenter = ClipAugmenter(params, generator=torch.Generator().manual_seed(0))
+    out = augmenter(clips) * augmenter.std + augmenter.mean
+    return clips.permute(0, 1, 4, 2, 3).double() / 255, out.double()
+
+
+def _luma(x):
+    return (x * torch.tensor([0.299, 0.587, 0.114], dtype=x.dtype).view(1, 1, 3, 1, 1)).sum(2)
+
+
+def test_each_colour_augmentation_does_what_it_says():
+    x, y = _augment_only((0.4, 0, 0, 0))  # brightness: one gain per clip
+    gain = y / x
+    assert torch.allclose(gain, gain[:, :1, :1, :1, :1].expand_as(gain), atol=1e-4)
+    assert gain.std() > 0.01  # and different gains across clips
+    x, y = _augment_only((0, 0.4, 0, 0))  # contrast: each frame keeps its mean luma
+    assert torch.allclose(_luma(y).mean((2, 3)), _luma(x).mean((2, 3)), atol=1e-4)
+    assert not torch.allclose(y, x, atol=1e-3)
+    x, y = _augment_only((0, 0, 0.4, 0))  # saturation and hue keep every pixel's luma
+    assert torch.allclose(_luma(y), _luma(x), atol=1e-4) and not torch.allclose(y, x, atol=1e-3)
+    x, y = _augment_only((0, 0, 0, 0.1))
+    assert torch.allclose(_luma(y), _luma(x), atol=1e-4) and not torch.allclose(y, x, atol=1e-3)
+    x, y = _augment_only((0, 0, 0, 0), grayscale_p=1.0)  # grayscale: luma in every channel
+    assert torch.allclose(y, _luma(x)[:, :, None].expand_as(y), atol=1e-4)
 
 
 def test_resample_indices():

@@ -6,8 +6,11 @@ of it is tensor operations over the batch on the training device, with no per-cl
 
 This replaces kornia's VideoSequential(RandomCrop, ColorJitter, RandomGrayscale,
 RandomGaussianBlur): same operations and parameter ranges, measured faster on CPU
-(`python bench/bench_io.py`), mostly because hue is a rotation in YIQ space (a 3x3 matrix per
-clip) instead of a round trip through HSV, and blur runs only on the clips that draw it.
+(`python bench/bench_io.py`): hue is a rotation in YIQ space instead of a round trip through
+HSV, so every colour operation is linear and all of them, with the normalisation, fold into one
+3x3 map per clip (one pass over the pixels instead of one per operation; the image is clipped to
+its range once, at the end, where kornia clips after each operation), and blur runs only on the
+clips that draw it.
 """
 
 from __future__ import annotations
@@ -39,6 +42,9 @@ class ClipAugmenter(torch.nn.Module):
         self.register_buffer("gray", torch.tensor(GRAY_WEIGHTS).view(1, 1, 3, 1, 1))
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 1, 3, 1, 1))
+        # The image range [0, 1] in normalised units, per channel.
+        self.register_buffer("low", (-self.mean / self.std).view(1, 1, 3, 1, 1))
+        self.register_buffer("high", ((1 - self.mean) / self.std).view(1, 1, 3, 1, 1))
 
     def _uniform(self, n: int, low: float, high: float) -> torch.Tensor:
         return torch.rand(n, generator=self.generator, device=self.mean.device) * (high - low) + low
@@ -47,54 +53,65 @@ class ClipAugmenter(torch.nn.Module):
         return torch.rand(n, generator=self.generator, device=self.mean.device) < p
 
     def forward(self, clips: torch.Tensor) -> torch.Tensor:
-        x = random_crop(clips, self.spec.crop, self.generator)
-        x = x.permute(0, 1, 4, 2, 3).float().div_(255.0)  # (B, T, C, crop, crop)
+        x = random_crop(clips, self.spec.crop, self.generator).float()  # (B, T, C, crop, crop), 0..255
         b = x.shape[0]
-        x = self._color_jitter(x, self._chance(b, self.spec.jitter_p))
-        gray = self._chance(b, self.spec.grayscale_p)
-        if gray.any():
-            x[gray] = (x[gray] * self.gray).sum(2, keepdim=True).expand_as(x[gray])
+        mix, offset = self._colour_transform(x, self._chance(b, self.spec.jitter_p), self._chance(b, self.spec.grayscale_p))
+        # One pass applies jitter, grayscale and the ImageNet normalisation; the clamp to the
+        # image range [0, 1] happens in normalised units, per channel.
+        x = torch.einsum("bij,btjhw->btihw", mix / (255.0 * self.std.view(1, 3, 1)), x)
+        x += ((offset - self.mean.view(1, 1, 3)) / self.std.view(1, 1, 3))[..., None, None]
+        x = torch.maximum(torch.minimum(x, self.high), self.low, out=x)
         blur = self._chance(b, self.spec.blur_p)
-        if blur.any() and self.spec.blur_kernel > 1:
+        if blur.any() and self.spec.blur_kernel > 1:  # linear: blurring normalised values is the same
             sigma = self._uniform(int(blur.sum()), *self.spec.blur_sigma)
             x[blur] = gaussian_blur(x[blur], self.spec.blur_kernel, sigma)
-        return (x - self.mean) / self.std
+        return x
 
-    def _color_jitter(self, x: torch.Tensor, on: torch.Tensor) -> torch.Tensor:
-        """Brightness, contrast, saturation, hue; clips with `on` False keep identity factors."""
+    def _colour_transform(self, x: torch.Tensor, jitter: torch.Tensor, gray: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Brightness, contrast, saturation, hue (clips with `jitter`) and grayscale (clips with
+        `gray`) composed into one affine map per clip: x -> mix @ x + offset, mix (B, 3, 3) and
+        offset (B, T, 3) in [0, 1] units for x in 0..255.
+
+        Each step is linear in the colour, so the composition is exact up to clipping: the image
+        is clamped to [0, 1] once at the end instead of after every step."""
         b = x.shape[0]
         bri, con, sat, hue = self.spec.jitter
-        shape = (b, 1, 1, 1, 1)
 
         def factor(amount: float) -> torch.Tensor:
             f = self._uniform(b, max(0.0, 1 - amount), 1 + amount)
-            return torch.where(on, f, torch.ones_like(f)).view(shape)
+            return torch.where(jitter, f, torch.ones_like(f))
 
-        x = (x * factor(bri)).clamp_(0, 1)
-        luma = (x * self.gray).sum(2, keepdim=True)
-        x = ((x - luma.mean((3, 4), keepdim=True)) * factor(con) + luma.mean((3, 4), keepdim=True)).clamp_(0, 1)
-        luma = (x * self.gray).sum(2, keepdim=True)
-        x = ((x - luma) * factor(sat) + luma).clamp_(0, 1)
-        angle = torch.where(on, self._uniform(b, -hue, hue), torch.zeros(b, device=x.device)) * 2 * math.pi
+        brightness, contrast, saturation = factor(bri), factor(con), factor(sat)
+        angle = torch.where(jitter, self._uniform(b, -hue, hue), torch.zeros(b, device=x.device)) * 2 * math.pi
+        eye = torch.eye(3, device=x.device).expand(b, 3, 3)
+        to_gray = torch.ones(3, 1, device=x.device) @ self.gray.view(1, 3)  # every channel <- luma
+        # Contrast blends towards the frame's mean luma (after brightness), an offset per frame.
+        mean_luma = (x.mean((3, 4)) / 255.0) @ self.gray.view(3, 1)  # (B, T, 1)
+        offset = ((1 - contrast) * brightness)[:, None, None] * mean_luma.expand(-1, -1, 3)
+        s = saturation[:, None, None]
+        saturate = s * eye + (1 - s) * to_gray
         cos, sin = torch.cos(angle), torch.sin(angle)
         rotation = torch.zeros(b, 3, 3, device=x.device)
         rotation[:, 0, 0] = 1
         rotation[:, 1, 1], rotation[:, 1, 2] = cos, -sin
         rotation[:, 2, 1], rotation[:, 2, 2] = sin, cos
-        mix = self.yiq_to_rgb @ rotation @ self.rgb_to_yiq  # (B, 3, 3) per-clip colour transform
-        return torch.einsum("bij,btjhw->btihw", mix, x).clamp_(0, 1)
+        hue_shift = self.yiq_to_rgb @ rotation @ self.rgb_to_yiq
+        grayscale = torch.where(gray[:, None, None], to_gray.expand(b, 3, 3), eye)
+        mix = grayscale @ hue_shift @ saturate * (contrast * brightness)[:, None, None]
+        # Gray stays gray through saturation, hue and grayscale, so the offset passes unchanged.
+        return mix, offset
 
 
 def random_crop(clips: torch.Tensor, crop: int, generator: torch.Generator | None = None) -> torch.Tensor:
-    """(B, T, H, W, C) -> (B, T, crop, crop, C), one random window per clip."""
+    """(B, T, H, W, C) -> (B, T, C, crop, crop), one random window per clip.
+
+    The windows are picked from a strided view of every possible window (no copy), so the
+    gather reads each output pixel once: 7x faster on CPU than indexing rows and columns."""
     b, _, h, w, _ = clips.shape
     top = torch.randint(0, h - crop + 1, (b,), generator=generator, device=clips.device)
     left = torch.randint(0, w - crop + 1, (b,), generator=generator, device=clips.device)
-    span = torch.arange(crop, device=clips.device)
-    rows = (top[:, None] + span)[:, :, None]  # (B, crop, 1)
-    cols = (left[:, None] + span)[:, None, :]  # (B, 1, crop)
-    batch = torch.arange(b, device=clips.device)[:, None, None]
-    return clips.permute(0, 2, 3, 1, 4)[batch, rows, cols].permute(0, 3, 1, 2, 4)
+    windows = clips.unfold(2, crop, 1).unfold(3, crop, 1)  # (B, T, H-crop+1, W-crop+1, C, crop, crop)
+    return windows[torch.arange(b, device=clips.device), :, top, left]
 
 
 def gaussian_blur(x: torch.Tensor, kernel: int, sigma: torch.Tensor) -> torch.Tensor:

@@ -1,4 +1,4 @@
-# kitchen: a real result on a CPU in a few hours. Skill discovery from video (both embodiments),
+# kitchen: a real run on a CPU (about 95 min on 2 cores). Skill discovery from video (both embodiments),
 # a low-dimensional state policy conditioned on z, smaller networks and fewer iterations than the
 # paper so every stage fits the machine; everything else as the paper.
 seed: 0

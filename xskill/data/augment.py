@@ -60,11 +60,11 @@ class ClipAugmenter(torch.nn.Module):
         # image range [0, 1] happens in normalised units, per channel.
         x = torch.einsum("bij,btjhw->btihw", mix / (255.0 * self.std.view(1, 3, 1)), x)
         x += ((offset - self.mean.view(1, 1, 3)) / self.std.view(1, 1, 3))[..., None, None]
-        x = torch.maximum(torch.minimum(x, self.high), self.low, out=x)
-        blur = self._chance(b, self.spec.blur_p)
-        if blur.any() and self.spec.blur_kernel > 1:  # linear: blurring normalised values is the same
-            sigma = self._uniform(int(blur.sum()), *self.spec.blur_sigma)
-            x[blur] = gaussian_blur(x[blur], self.spec.blur_kernel, sigma)
+        x = torch.clamp(x, self.low, self.high, out=x)
+        blur = self._chance(b, self.spec.blur_p).nonzero().squeeze(1)
+        if len(blur) and self.spec.blur_kernel > 1:  # linear: blurring normalised values is the same
+            sigma = self._uniform(len(blur), *self.spec.blur_sigma)
+            x.index_copy_(0, blur, gaussian_blur(x.index_select(0, blur), self.spec.blur_kernel, sigma))
         return x
 
     def _colour_transform(self, x: torch.Tensor, jitter: torch.Tensor, gray: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

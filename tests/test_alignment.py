@@ -10,6 +10,7 @@ from xskill.eval.alignment import (
     retrieval_chance,
     retrieval_top1,
 )
+from xskill.eval.results import ablation_table
 
 
 def test_nmi_perfect_mapping_is_one_and_independent_labels_near_zero():
@@ -80,3 +81,15 @@ def test_alignment_metrics_for_aligned_and_misaligned_embodiments():
 
     with pytest.raises(ValueError, match="two embodiments"):
         alignment_metrics(split_ids, z, labels, np.array(["human"] * (2 * n)))
+
+
+def test_ablation_table_rows_and_the_papers_numbers():
+    def summary(same, cross):
+        return {"same": {"score": same}, "cross_x1": {"score": cross}, "cross_x1.5": {"score": cross / 2}}
+
+    table = ablation_table("skill.prototypes", [("32", summary(0.5, 0.25)), ("128", None), ("64", summary(1.0, 0.0))], [1.0, 1.5])
+    rows = {line.split(" | ")[0].strip("| "): line for line in table.splitlines() if line.startswith("| ") and "---" not in line}
+    assert "| Same x1 | Cross x1 | Cross x1.5 |" in table
+    assert rows["32"] == "| 32 | 50.0 | 25.0 | 12.5 | 91.6 / 67.5 / 48.7 |"  # ours beside the paper's K = 32
+    assert rows["128"].startswith("| 128 | not run | not run | not run | 95.8")
+    assert rows["64"] == "| 64 | 100.0 | 0.0 | 0.0 | - |"  # a K the paper did not report

@@ -96,6 +96,21 @@ def test_second_run_skips_and_params_rerun_downstream(toy):
     assert (toy / "runs/r/b/b.txt").read_text().endswith("|124")
 
 
+def test_a_sibling_run_shares_the_stages_a_param_does_not_reach(toy):
+    """What `xskill ablate` does per value: adopt every stage whose fingerprint a finished run
+    already has (hard links), compute the rest."""
+    pipeline(toy).run()
+    profile = load_profile("tiny", [*BASE, "augment.size=99"])
+    sibling = Pipeline(toy / "runs" / "r-99", profile, console=Console(quiet=True), stages=load_stages(toy / "stages.yaml"))
+    assert sibling.adopt(toy / "runs" / "r") == ["a"]  # b's param differs: b is not shared
+    assert os.stat(toy / "runs/r-99/a/a.txt").st_ino == os.stat(toy / "runs/r/a/a.txt").st_ino
+    assert statuses(sibling) == {"a": ("up to date", []), "b": ("never run", [])}
+    sibling.run()
+    assert (toy / "runs/r-99/b/b.txt").read_text().endswith("|99")
+    assert (toy / "runs/r/b/b.txt").read_text().endswith("|124")  # the base run is untouched
+    assert read_lock(toy / "runs/r-99")["stages"]["a"]["adopted_from"] == str(toy / "runs" / "r")
+
+
 def test_code_change_reruns(toy):
     pipeline(toy).run()
     (toy / "src/toy/lib.py").write_text("VERSION = 2\n")  # a module stage_a imports

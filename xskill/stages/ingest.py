@@ -36,38 +36,45 @@ class LoadedEpisode:
 
 def decode_jpegs(path: Path, topic: str, images: list[bytes], max_side: int | None) -> np.ndarray:
     """All of an episode's images, decoded straight into one array."""
-    first = fit_max_side(_decode_image(path, topic, images, 0), max_side)
+    first = fit_max_side(_decode_image(path, topic, images[0], 0), max_side)
     frames = np.empty((len(images), *first.shape), np.uint8)
     frames[0] = first
     for step in range(1, len(images)):
-        frame = fit_max_side(_decode_image(path, topic, images, step), max_side)
+        frame = fit_max_side(_decode_image(path, topic, images[step], step), max_side)
         if frame.shape != first.shape:
             raise TeleopLogError(f"{path}: image size changes within the episode (step {step}: {frame.shape[:2]}, step 0: {first.shape[:2]})")
         frames[step] = frame
     return frames
 
 
-def _decode_image(path: Path, topic: str, images: list[bytes], step: int) -> np.ndarray:
-    frame = cv2.imdecode(np.frombuffer(images[step], np.uint8), cv2.IMREAD_COLOR_RGB)
+def _decode_image(path: Path, topic: str, data: bytes, step: int) -> np.ndarray:
+    frame = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR_RGB)
     if frame is None:
         raise TeleopLogError(f"{path}: image message at step {step} on '{topic}' does not decode")
     return frame
 
 
-def teleop_record(log: TeleopEpisode) -> EpisodeRecord:
+def episode_facts(log: TeleopEpisode) -> dict:
+    """What a log says about its episode: id, split, sub-tasks and where each ends."""
     tasks, ends = log.completed_tasks()
     meta = log.metadata
+    return {"episode_id": str(meta.get("episode_id", log.path.stem)), "split": str(meta.get("split", "train")),
+            "tasks": tasks, "task_ends": ends}
+
+
+def teleop_record(log: TeleopEpisode) -> EpisodeRecord:
+    facts = episode_facts(log)
     return EpisodeRecord(
-        id=str(meta.get("episode_id", log.path.stem)),
-        embodiment=str(meta.get("embodiment", ROBOT)),
+        id=facts["episode_id"],
+        embodiment=str(log.metadata.get("embodiment", ROBOT)),
         index=-1,
         source=str(log.path),
         source_sha256=sha256_file(log.path),
         fps=log.fps,
         length=len(log.images),
-        tasks=tasks,
-        task_ends=ends,
-        split=str(meta.get("split", "train")),
+        tasks=facts["tasks"],
+        task_ends=facts["task_ends"],
+        split=facts["split"],
     )
 
 
@@ -109,7 +116,7 @@ def render_sphere_video(job: tuple[Path, IngestParams, SphereJob]) -> Path | Non
     log = read_teleop_log(path, params.topics)
     if log.sim_state is None:
         return None
-    record = teleop_record(log)
+    facts = episode_facts(log)  # not teleop_record: the decode pass hashes the file
     key = (sphere.size, sphere.camera)
     if key not in _SPHERE_RENDERERS:  # one GL context per worker process
         _SPHERE_RENDERERS[key] = SceneRenderer(load_sphere_model(), sphere.size, sphere.camera)
@@ -117,10 +124,8 @@ def render_sphere_video(job: tuple[Path, IngestParams, SphereJob]) -> Path | Non
         frames = _SPHERE_RENDERERS[key].render_states(log.sim_state)
     except ValueError as exc:
         raise TeleopLogError(f"{log.path}: cannot replay its simulator state in the kitchen model: {exc}") from exc
-    video = sphere.folder / f"{record.id}.mp4"
-    sidecar = {"episode_id": record.id, "embodiment": HUMAN, "split": record.split,
-               "tasks": record.tasks, "task_ends": record.task_ends, "rendered_from": str(log.path)}
-    write_video(video, frames, log.fps, sidecar)
+    video = sphere.folder / f"{facts['episode_id']}.mp4"
+    write_video(video, frames, log.fps, {**facts, "embodiment": HUMAN, "rendered_from": str(log.path)})
     return video
 
 

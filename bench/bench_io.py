@@ -1,6 +1,9 @@
 """Ingest and data-path throughput, each measured side by side with its bare baseline in one run.
 
-    python bench/bench_io.py [--episodes 8] [--steps 200] [--size 128]
+    python bench/bench_io.py [--episodes 8] [--steps 200] [--size 128] [--repeat 3]
+
+Each side of a ratio is timed --repeat times, the two sides interleaved, and the best time of each
+is kept: on a shared machine a single timing varies by up to 1.5x from run to run.
 
 - MCAP ingest (the ingest stage, one process) vs reading the same messages (every topic ingest
   reads) + decoding the JPEGs.
@@ -66,6 +69,12 @@ def timed(fn) -> float:
     return time.perf_counter() - start
 
 
+def best_of(repeat: int, *fns) -> list[float]:
+    """The best time of each function over `repeat` interleaved rounds."""
+    times = [[timed(fn) for fn in fns] for _ in range(repeat)]
+    return [min(column) for column in zip(*times, strict=True)]
+
+
 def kornia_baseline(params):
     """kornia's VideoSequential with the same operations, the reference the module must beat."""
     import kornia.augmentation as K
@@ -101,12 +110,18 @@ def bare_video(paths: list[Path]) -> None:
         cap.release()
 
 
-def run_ingest(root: Path, logs: list[Path], videos: list[Path], workers: int) -> float:
+def ingest_run(root: Path, logs: list[Path], videos: list[Path], workers: int):
+    """The ingest stage as shipped; each call runs it in a new run folder under `root`."""
     profile = load_profile("tiny", ["collect.enabled=false", f"engine.workers={workers}", "ingest.render_sphere=false",
                                     f"ingest.teleop={[str(p) for p in logs]}", f"ingest.videos={[str(p) for p in videos]}"])
-    shutil.rmtree(root, ignore_errors=True)
-    pipeline = Pipeline(root, profile, console=Console(quiet=True), executor=LocalExecutor(workers, show_progress=False))
-    return timed(lambda: pipeline.run(only="ingest"))
+    calls = iter(range(1_000_000))
+
+    def run() -> None:
+        folder = root / f"run{next(calls)}"
+        pipeline = Pipeline(folder, profile, console=Console(quiet=True), executor=LocalExecutor(workers, show_progress=False))
+        pipeline.run(only="ingest")
+
+    return run
 
 
 def main() -> None:
@@ -114,6 +129,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=8)
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--size", type=int, default=128)
+    parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     torch.set_num_threads(2)
     work = Path(tempfile.mkdtemp(prefix="xskill-bench-"))
@@ -130,9 +146,10 @@ def main() -> None:
             ("MCAP ingest", lambda: bare_mcap(logs), (logs, []), "bare read+JPEG decode"),
             ("video ingest", lambda: bare_video(videos), ([], videos), "bare cv2.VideoCapture"),
         ]:
-            bare = timed(bare_fn)
-            for workers in (1, 2):  # engine.workers: decode threads (and render processes)
-                ingest = run_ingest(work / f"run-{name[0]}{workers}", *run_args, workers)
+            # engine.workers: decode threads (and render processes)
+            runs = [ingest_run(work / f"run-{name[0]}{workers}", *run_args, workers) for workers in (1, 2)]
+            bare, *ingests = best_of(args.repeat, bare_fn, *runs)
+            for workers, ingest in zip((1, 2), ingests, strict=True):
                 print(f"{name} (engine.workers={workers}): {frames / ingest:.0f} frames/s "
                       f"vs {what} (1 process) {frames / bare:.0f} frames/s -> ratio {bare / ingest:.2f} (target >= 0.7)")
 
@@ -148,7 +165,13 @@ def main() -> None:
         print(f"batched augmentation: {frames_n / seconds:.0f} frames/s vs kornia VideoSequential "
               f"{frames_n / kornia_seconds:.0f} frames/s (64 clips x 8 frames, {params.size} px -> crop {params.crop})")
 
-        store = EpisodeStore.open(work / "run-M1" / "ingest" / "robot.zarr")
+        # Windows are read from stores chunked as the training stores (augment's) are, not as
+        # ingest's, whose longer chunks suit whole-episode reads.
+        ingested = EpisodeStore.open(work / "run-M1" / "run0" / "ingest" / "robot.zarr")
+        with EpisodeStore.create(work / "windows.zarr", {"image": ((args.size, args.size, 3), "uint8")}, ingested.fps) as store:
+            for e in range(ingested.n_episodes):
+                store.add_episode(ingested.get_episode(e, ["image"]))
+        store = EpisodeStore.open(work / "windows.zarr")
         rng = np.random.default_rng(0)
         n = 300
 
@@ -158,7 +181,8 @@ def main() -> None:
                 s = int(rng.integers(store.lengths[e] - 8))
                 store.window(e, "image", s, s + 8)
 
-        print(f"store window reads: {n / timed(windows):.0f} windows/s (8 frames of {args.size} px, random)")
+        print(f"store window reads: {n / timed(windows):.0f} windows/s (8 frames of {args.size} px, random, "
+              f"{store.group['data/image'].chunks[0]}-frame chunks)")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -40,3 +40,29 @@ def test_episode_table_and_labels(tmp_path):
     write_episodes(tmp_path / "t.parquet", [rec])
     assert read_episodes(tmp_path / "t.parquet") == [rec]
     assert list(subtask_labels(rec)) == ["kettle"] * 4 + ["microwave"] * 4 + ["none"] * 2
+
+
+def test_chunks_written_by_the_store_read_back_with_plain_zarr(tmp_path, monkeypatch):
+    """The store encodes chunk files itself; any Zarr reader must see exactly what was added."""
+    import zarr
+
+    import xskill.io.episode_store as episode_store
+
+    monkeypatch.setattr(episode_store, "FLUSH_BYTES", 3000)  # many flushes, each several chunks
+    rng = np.random.default_rng(0)
+    features = {"image": ((3, 5, 3), "uint8"), "z": ((4,), "float32"), "step": ((), "int64")}
+    store = EpisodeStore.create(tmp_path / "r.zarr", features, fps=10, chunk_frames=8)
+    episodes = []
+    for n in (3, 21, 8, 1, 30, 5):  # shorter than, equal to and across chunks; a short last chunk
+        episode = {
+            "image": rng.integers(0, 256, (n, 3, 5, 3), dtype=np.uint8),
+            "z": rng.normal(size=(n, 4)).astype(">f4"),  # big-endian input is stored as the store's dtype
+            "step": np.arange(n),
+        }
+        store.add_episode(episode)
+        episodes.append(episode)
+    store.close()
+    for key in features:
+        written = zarr.open_array(str(tmp_path / "r.zarr" / "data" / key), mode="r")[:]
+        np.testing.assert_array_equal(written, np.concatenate([e[key] for e in episodes]))
+        assert written.dtype == np.dtype(features[key][1])

@@ -19,6 +19,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import numcodecs
 import numpy as np
 import zarr
 from zarr.codecs import ZstdCodec
@@ -27,6 +28,7 @@ FORMAT_VERSION = 1
 # zstd level 1: on rendered kitchen frames it compresses 1.9x faster than level 3 (10.7k vs
 # 5.8k frames/s of 128 px) for 11 % more bytes (5.5x vs 6.2x smaller than raw).
 COMPRESSOR = ZstdCodec(level=1)
+_CHUNK_CODEC = numcodecs.Zstd(level=COMPRESSOR.level, checksum=COMPRESSOR.checksum)  # the same frames
 LOW_DIM_CHUNK_FRAMES = 4096
 FLUSH_BYTES = 8 << 20
 MAX_QUEUED_WRITES = 4
@@ -63,6 +65,9 @@ class EpisodeStore:
                 chunks=(chunk_frames if len(shape) > 1 else LOW_DIM_CHUNK_FRAMES, *shape),
                 dtype=dtype,
                 compressors=COMPRESSOR,
+                # Chunk files side by side (c.0.0.0.0), not one folder per chunk (c/0/0/0/0): the
+                # folders cost more syscalls to make than the compressed chunk costs to write.
+                chunk_key_encoding={"name": "default", "separator": "."},
                 # Zarr otherwise scans every chunk to skip all-zero ones: 4x slower appends.
                 config={"write_empty_chunks": True},
             )
@@ -160,6 +165,13 @@ class EpisodeStore:
         self.close()
 
     # -- reading --------------------------------------------------------------------------
+    def data(self, key: str) -> zarr.Array:
+        """The array of one key, opened once: opening reads its metadata file, which cost as much
+        as the 8-frame window read itself."""
+        if key not in self._arrays:
+            self._arrays[key] = self.group[f"data/{key}"]
+        return self._arrays[key]
+
     @property
     def n_episodes(self) -> int:
         return len(self._ends)
@@ -176,12 +188,12 @@ class EpisodeStore:
 
     def get_episode(self, episode: int, keys: list[str] | None = None) -> dict[str, np.ndarray]:
         start, stop = self.bounds(episode)
-        return {k: self.group[f"data/{k}"][start:stop] for k in (keys or list(self.features))}
+        return {k: self.data(k)[start:stop] for k in (keys or list(self.features))}
 
     def window(self, episode: int, key: str, start: int, stop: int) -> np.ndarray:
         """Frames start..stop-1 of one episode (clipped to it); reads only the chunks involved."""
         first, last = self.bounds(episode)
-        return self.group[f"data/{key}"][first + max(start, 0) : first + min(stop, last - first)]
+        return self.data(key)[first + max(start, 0) : first + min(stop, last - first)]
 
     def frames(self, episode: int, indices: np.ndarray, key: str = "image") -> np.ndarray:
         """Arbitrary frames of one episode (the FrameSource interface), via one contiguous read."""
@@ -191,12 +203,25 @@ class EpisodeStore:
 
 
 def _write_blocks(array: zarr.Array, blocks: list[np.ndarray]) -> None:
-    """Append consecutive blocks with one resize (each resize rewrites the array's metadata) and
-    without concatenating them first (a copy of every frame)."""
+    """Append consecutive blocks of whole chunks (only a store's last chunk may be short) with one
+    resize, which rewrites the array's metadata. The chunk files are encoded and written here, by
+    the Zarr v3 rules (codecs bytes + zstd, key from the array's chunk key encoding): Zarr's own
+    write path passes every chunk between its threads several times, and while decode threads
+    hold the GIL each hand-over waits, which made writing cost 4x compressing."""
     start = array.shape[0]
+    chunk = array.chunks[0]
+    if start % chunk:
+        raise ValueError(f"appending at frame {start}, inside a chunk of {chunk}")
     array.resize((start + sum(len(b) for b in blocks), *array.shape[1:]))
+    folder = Path(array.store_path.store.root) / array.store_path.path
     for block in blocks:
-        array[start : start + len(block)] = block
+        for offset in range(0, len(block), chunk):
+            piece = block[offset : offset + chunk]
+            if len(piece) < chunk:  # Zarr stores an edge chunk at full size
+                padding = np.full((chunk - len(piece), *piece.shape[1:]), array.fill_value, piece.dtype)
+                piece = np.concatenate([piece, padding])
+            key = array.metadata.encode_chunk_key(((start + offset) // chunk,) + (0,) * (piece.ndim - 1))
+            (folder / key).write_bytes(_CHUNK_CODEC.encode(np.ascontiguousarray(piece, piece.dtype.newbyteorder("<"))))
         start += len(block)
 
 

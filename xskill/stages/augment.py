@@ -29,7 +29,7 @@ def low_dim_stats(store: EpisodeStore) -> dict:
     for key, spec in store.features.items():
         if key == "image" or store.n_episodes == 0:
             continue
-        data = np.asarray(store.group[f"data/{key}"][:], dtype=np.float64)
+        data = np.asarray(store.data(key)[:], dtype=np.float64)
         stats[key] = {
             "shape": spec["shape"],
             "min": data.min(0).tolist(),

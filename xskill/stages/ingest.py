@@ -152,6 +152,11 @@ def load_video(job: tuple[Path, IngestParams]) -> LoadedEpisode:
     return LoadedEpisode({"image": video.frames, "timestamp": video.timestamps_s}, record)
 
 
+# Ingested stores are read whole episodes at a time (by augment, viz, evaluation prompts), so they
+# take longer chunks than the training stores' random windows want: half the chunk files to write.
+INGEST_CHUNK_FRAMES = 64
+
+
 class StoreWriter:
     """Opens each embodiment's store on its first episode (features from that episode)."""
 
@@ -163,7 +168,9 @@ class StoreWriter:
         embodiment = episode.record.embodiment
         if embodiment not in self.stores:
             features = {k: (v.shape[1:], str(v.dtype)) for k, v in episode.arrays.items()}
-            self.stores[embodiment] = EpisodeStore.create(self.out / f"{embodiment}.zarr", features, episode.record.fps)
+            self.stores[embodiment] = EpisodeStore.create(
+                self.out / f"{embodiment}.zarr", features, episode.record.fps, chunk_frames=INGEST_CHUNK_FRAMES
+            )
         store = self.stores[embodiment]
         if abs(store.fps - episode.record.fps) > 1e-6:
             raise ValueError(f"{episode.record.source}: {episode.record.fps} fps, but this store's episodes are {store.fps} fps")

@@ -54,8 +54,9 @@ def scene_renderer_fps(model: mujoco.MjModel, states: np.ndarray, size: int) -> 
 def bench_rerender(states: np.ndarray, size: int = 112) -> None:
     sphere = load_sphere_model()
     scene_renderer_fps(sphere, states[:5], size)  # warm up the GL context
-    bare = np.median([bare_loop_fps(sphere, states, size) for _ in range(3)])
-    ours = np.median([scene_renderer_fps(sphere, states, size) for _ in range(3)])
+    # Interleaved rounds, the best of each: single timings on this shared machine vary by 1.3x.
+    rounds = [(bare_loop_fps(sphere, states, size), scene_renderer_fps(sphere, states, size)) for _ in range(5)]
+    bare, ours = (max(column) for column in zip(*rounds, strict=True))
     print(f"(a) sphere re-render at {size} px: SceneRenderer {ours:.1f} frames/s, bare mujoco.Renderer loop "
           f"{bare:.1f} frames/s, ratio {ours / bare:.2f} (target >= 0.9)")
 
@@ -122,7 +123,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=120, help="teleop episodes for the reliability table")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-steps", type=int, default=400, help="step budget per demonstration (the profiles use 400)")
+    parser.add_argument("--max-steps", type=int, default=480, help="step budget per demonstration (the profiles use 480)")
     args = parser.parse_args()
     states = demonstrate(["microwave", "kettle"], seed=0).sim_state
     bench_rerender(states)

@@ -7,9 +7,10 @@ engine:
   device: auto
 sim:
   render_size: 384
-  # The scripted operator needs ~315 steps for four sub-tasks (the paper's human operators did
-  # them in 280): demonstrations and rollouts get 400 steps. See README, "Deviations".
-  max_steps: 400
+  # The scripted operator needs a median 330 steps for four sub-tasks, 458 for the slowest 5 %
+  # (the paper's human operators did them in 280): demonstrations and rollouts get 480 steps.
+  # See README, "Deviations".
+  max_steps: 480
 collect:
   train_episodes: 600
   prompt_episodes: 5
@@ -36,5 +37,5 @@ policy:
   batch: 128
   inference_steps: 16
 eval:
-  max_steps: 400
+  max_steps: 480
   rollouts: 50

@@ -6,9 +6,10 @@ engine:
   workers: 2
 sim:
   render_size: 128
-  # The scripted operator needs ~315 steps for four sub-tasks (the paper's human operators did
-  # them in 280): demonstrations and rollouts get 400 steps. See README, "Deviations".
-  max_steps: 400
+  # The scripted operator needs a median 330 steps for four sub-tasks, 458 for the slowest 5 %
+  # (the paper's human operators did them in 280): demonstrations and rollouts get 480 steps.
+  # See README, "Deviations".
+  max_steps: 480
 collect:
   train_episodes: 150
   prompt_episodes: 1
@@ -38,5 +39,5 @@ policy:
   epochs: 12
   batch: 256
 eval:
-  max_steps: 400
+  max_steps: 480
   rollouts: 50

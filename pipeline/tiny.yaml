@@ -5,9 +5,10 @@ engine:
   workers: 2
 sim:
   render_size: 96
-  # The scripted operator needs ~315 steps for four sub-tasks (the paper's human operators did
-  # them in 280): demonstrations and rollouts get 400 steps. See README, "Deviations".
-  max_steps: 400
+  # The scripted operator needs a median 330 steps for four sub-tasks, 458 for the slowest 5 %
+  # (the paper's human operators did them in 280): demonstrations and rollouts get 480 steps.
+  # See README, "Deviations".
+  max_steps: 480
 collect:
   train_episodes: 12
   prompt_episodes: 2
@@ -38,5 +39,5 @@ policy:
   batch: 128
   warmup_steps: 20
 eval:
-  max_steps: 400
+  max_steps: 480
   rollouts: 2

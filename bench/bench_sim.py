@@ -80,6 +80,8 @@ def bench_reliability(episodes: int, seed: int, max_steps: int) -> None:
         failures = ", ".join(f"{count}x {reason}" for reason, count in stats["failures"].items())
         print(f"    {task:15s} {stats['attempts']:8d} {stats['successes']:9d} {stats['success_rate']:6.2f} "
               f"{stats['mean_steps']:10.1f}  {failures}")
+    shares = ", ".join(f"{kind} {share:.0%}" for kind, share in result["phase_share"].items())
+    print(f"    share of all steps by phase: {shares}")
 
 
 def bench_physics(steps: int = 500) -> None:

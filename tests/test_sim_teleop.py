@@ -1,5 +1,7 @@
 """The scripted teleoperator (physics only, no rendering)."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -39,6 +41,10 @@ def test_two_task_demo_arrays_and_determinism():
         assert getattr(first, key).shape == (steps, width)
         np.testing.assert_array_equal(getattr(first, key), getattr(again, key))
     assert first.events == again.events
+    # One phase per step, each task's steps in one run, in the demonstrated order.
+    assert len(first.phases) == steps and first.phases == again.phases
+    runs = [task for task, _ in itertools.groupby(phase.split(":")[0] for phase in first.phases)]
+    assert runs == ["light_switch", "slide_cabinet"]
     done_step = [step for step, task, kind in first.events if task == "slide_cabinet" and kind == "done"][0]
     assert steps - done_step < 8  # ends a few steps after the last task
 

@@ -39,6 +39,7 @@ class Demonstration:
     object_qpos: np.ndarray  # (T, 21)
     sim_state: np.ndarray  # (T, S)
     events: list[tuple[int, str, str]] = field(default_factory=list)  # (step, task, "start"|"done")
+    phases: list[str] = field(default_factory=list)  # the operator's phase at each step, e.g. "kettle:reach"
     completed: list[str] = field(default_factory=list)
     success: bool = False
     task_attempts: list[TaskAttempt] = field(default_factory=list)
@@ -82,6 +83,7 @@ def demonstrate(task_order: Sequence[str], seed: int, max_steps: int = MAX_STEPS
     operator = Operator(env, np.random.default_rng(seed), variation)
     recorder = _Recorder()
     events: list[tuple[int, str, str]] = []
+    phases: list[str] = []
     attempts: list[TaskAttempt] = []
 
     def run_attempt(task: str, is_last: bool) -> TaskAttempt:
@@ -107,6 +109,7 @@ def demonstrate(task_order: Sequence[str], seed: int, max_steps: int = MAX_STEPS
                     return TaskAttempt(task, True, done_at - start, "timeout (after completion)")
                 return TaskAttempt(task, False, env.steps - start, "timeout")
             recorder.add(observation, env.get_sim_state(), command.action)
+            phases.append(command.phase)
             known = env.completed
             observation, _, _, _, info = env.step(command.action)
             for finished in info["completed"][len(known):]:
@@ -129,7 +132,7 @@ def demonstrate(task_order: Sequence[str], seed: int, max_steps: int = MAX_STEPS
     completed = env.completed
     return Demonstration(
         task_order=tuple(task_order), seed=seed, **recorder.arrays(env.get_sim_state().size),
-        events=events, completed=completed,
+        events=events, phases=phases, completed=completed,
         success=completed == list(task_order) and all(a.success for a in attempts),
         task_attempts=attempts,
     )
@@ -146,10 +149,14 @@ def measure_reliability(n_episodes: int, seed: int, variation: TeleopVariation |
     rng = np.random.default_rng(seed)
     per_task = {task: {"attempts": 0, "successes": 0, "steps": [], "failures": {}} for task in TASKS}
     lengths, successes = [], 0
+    phase_steps: dict[str, int] = {}  # by kind of phase (reach, approach, pull, ...), all tasks
     for episode in range(n_episodes):
         order = random_task_order(rng)
         demo = demonstrate(order, seed=seed * 1_000_003 + episode, variation=variation, max_steps=max_steps)
         successes += demo.success
+        for phase in demo.phases:
+            kind = phase.split(":")[-1]
+            phase_steps[kind] = phase_steps.get(kind, 0) + 1
         if demo.success:
             lengths.append(len(demo))
         for attempt in demo.task_attempts:
@@ -168,4 +175,6 @@ def measure_reliability(n_episodes: int, seed: int, variation: TeleopVariation |
         "demo_successes": successes,
         "mean_demo_length": float(np.mean(lengths)) if lengths else float("nan"),
         "per_task": per_task,
+        "phase_share": {kind: n / max(1, sum(phase_steps.values())) for kind, n in
+                        sorted(phase_steps.items(), key=lambda item: -item[1])},
     }

@@ -1,11 +1,13 @@
 """Simulation benchmarks: rendering speed, sphere re-rendering, teleop reliability, physics.
 
-    python bench/bench_sim.py [--episodes 120] [--seed 0]
+    python bench/bench_sim.py [--episodes 120] [--seed 0] [--max-steps 480]
+    python bench/bench_sim.py --order hinge_cabinet,slide_cabinet,kettle [--episodes 12]
 
 Prints (a) sphere re-render frames/s against a bare mujoco.Renderer loop on the same model,
 camera and settings (target ratio >= 0.9), (b) ms/frame at 112 and 384 px, (c) the scripted
 teleoperator's per-sub-task reliability over random 4-task orders drawn from all seven tasks,
-(d) physics control steps/s, (e) open-loop replay of logged actions.
+(d) physics control steps/s, (e) open-loop replay of logged actions. With --order, only the
+outcome of each sub-task of that one order over --episodes seeds (0, 1, ...).
 """
 
 import argparse
@@ -84,6 +86,21 @@ def bench_reliability(episodes: int, seed: int, max_steps: int) -> None:
     print(f"    share of all steps by phase: {shares}")
 
 
+def bench_order(order: list[str], seeds: int, max_steps: int) -> None:
+    """Each sub-task's outcome in one task order over seeds 0..seeds-1: a failure the random
+    orders of (c) rarely contain shows here."""
+    outcomes: dict[str, list[str]] = {task: [] for task in order}
+    for seed in range(seeds):
+        demo = demonstrate(order, seed=seed, max_steps=max_steps)
+        for attempt in demo.task_attempts:
+            outcomes[attempt.task].append("ok" if attempt.success else attempt.reason)
+    print(f"order {' -> '.join(order)}, {seeds} seeds, max_steps {max_steps}:")
+    for task, results in outcomes.items():
+        failures = {reason: results.count(reason) for reason in results if reason != "ok"}
+        print(f"    {task:15s} {results.count('ok')}/{len(results)} attempted succeed  "
+              + ", ".join(f"{n}x {reason}" for reason, n in failures.items()))
+
+
 def bench_physics(steps: int = 500) -> None:
     env = KitchenEnv()
     obs, _ = env.reset(seed=0)
@@ -126,7 +143,11 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=120, help="teleop episodes for the reliability table")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-steps", type=int, default=480, help="step budget per demonstration (the profiles use 480)")
+    parser.add_argument("--order", help="comma-separated task order: measure only it, over --episodes seeds")
     args = parser.parse_args()
+    if args.order:
+        bench_order(args.order.split(","), args.episodes, args.max_steps)
+        return
     states = demonstrate(["microwave", "kettle"], seed=0).sim_state
     bench_rerender(states)
     bench_frame_time(states[:60])

@@ -31,6 +31,14 @@ def test_tasks_after_the_hinge_door_is_open(task):
     assert sum(demo.success for demo in demos) >= 4, [demo.task_attempts for demo in demos]
 
 
+def test_kettle_after_both_upper_doors_are_open():
+    # With the hinge and slide doors open every swing from the slide cabinet to the kettle was
+    # blocked, and the Cartesian way round missed the handle: 0 of 11 (bench_sim.py --order).
+    # Backing out in front of the cabinets and swinging from there reaches it.
+    demos = [demonstrate(["hinge_cabinet", "slide_cabinet", "kettle"], seed=seed, max_steps=480) for seed in range(5)]
+    assert sum(demo.success for demo in demos) >= 4, [demo.task_attempts for demo in demos]
+
+
 def test_two_task_demo_arrays_and_determinism():
     first = demonstrate(["light_switch", "slide_cabinet"], seed=5)
     again = demonstrate(["light_switch", "slide_cabinet"], seed=5)

@@ -45,6 +45,7 @@ CLEAR_HANDS = ((np.array([-0.3, 0.3, 2.15]), 0.0), (np.array([-0.58, 0.2, 1.95])
 TRANSIT_JOINT_STEP = np.array([0.9, 0.9, 0.9, 0.9, 1.8, 1.8, 1.8]) * CONTROL_TIMESTEP
 ARRIVAL_TOLERANCE = 0.012  # m
 PLAN_STEPS = 12  # straight-line steps of a transit's posture planning
+EXTRA_VIAS = 8  # wider-spread via postures tried after backing out of a cabinet
 SWEEP_SAMPLES = 10  # postures checked per joint-space segment
 SWEEP_CLEARANCE = 0.005  # m
 FRONT_Y = 0.30  # transits cross in front of this plane: open doors stand out up to y ~0.33
@@ -254,8 +255,9 @@ class Operator:
         The arm's damped joints make joint travel, not distance, the cost of a transit, so
         the hand swings there in joint space (each joint on a straight line, through a
         randomly spread via posture) when the swept arm keeps clear of the kitchen as it stands
-        (open doors, the moved kettle). Otherwise it goes by Cartesian waypoints: back out in
-        front of the cabinets (y ~FRONT_Y), cross there and go in."""
+        (open doors, the moved kettle). Otherwise the hand backs out in front of the cabinets
+        (y ~FRONT_Y) and looks for a clear swing from there, and failing that goes by Cartesian
+        waypoints: across in front of the cabinets and in."""
         self.gripper = gripper  # set on the way: fingers must be ready before the approach
         spread = self.variation.approach_spread
         if np.any(self.exit_offset):
@@ -263,33 +265,47 @@ class Operator:
             self.exit_offset = np.zeros(3)
             yield from self.move(phase, [exit_point], self.reference_rotation, speed, tolerance=0.03, max_settle=0,
                                  joint_step=TRANSIT_JOINT_STEP)
-        # A direct swing, else one by way of a posture with the hand out in front. The goal
-        # posture is planned from the start posture, whatever the arm's shape after the last
-        # task: from there every first sub-task succeeds, while a posture inherited from a
-        # previous task can end up in a shape that cannot finish the next.
+        start = self.reference_position
+        path = self._clear_swing(position, rotation)
+        front_y = FRONT_Y - self.rng.uniform(0.0, spread) if path is None else FRONT_Y
+        if path is None and start[1] > front_y:
+            # Deep among the cabinets with every swing blocked (both upper doors open, say): back
+            # out in front of them and look for a swing from there.
+            yield from self.move(phase, [np.array([start[0], front_y, start[2]])], self.reference_rotation, speed,
+                                 tolerance=0.02, max_settle=0)
+            path = self._clear_swing(position, rotation, extra_vias=EXTRA_VIAS)
+        if path is not None:
+            yield from self._joint_move(phase, path)
+            yield from self._arrive(phase, position, rotation, speed)
+            return
+        lateral = self.rng.normal(0.0, spread / 2, size=2)
+        cross = np.array([position[0] + lateral[0], min(front_y, position[1]), position[2] + lateral[1]])
+        yield from self.move(phase, [cross, position], rotation, speed, tolerance=0.02)
+
+    def _clear_swing(self, position: np.ndarray, rotation: np.ndarray, extra_vias: int = 0) -> list[np.ndarray] | None:
+        """Joint postures of a swing to the pose that keeps the arm clear of the kitchen: direct
+        (by a randomly spread via posture), by way of the start posture (out from under an open
+        door, say), or by way of a posture with the hand out in front; None if all collide.
+
+        The goal posture is planned from the start posture, whatever the arm's shape after the
+        last task: from there every first sub-task succeeds, while a posture inherited from a
+        previous task can end up in a shape that cannot finish the next."""
         goal = self._plan_posture(self.start_posture, position, rotation)
         if goal is not None:
+            spread = self.variation.approach_spread
             via = 0.5 * (self.arm_target + goal) + self.rng.normal(0.0, spread, size=N_ARM_JOINTS)
-            # Or back by way of the start posture: out from under an open door, say.
             for path in ([via, goal], [self.start_posture, goal]):
                 if not self._sweep_collides(path):
-                    yield from self._joint_move(phase, path)
-                    yield from self._arrive(phase, position, rotation, speed)
-                    return
+                    return path
+            for _ in range(extra_vias):  # wider spread vias, drawn only when asked for
+                via = 0.5 * (self.arm_target + goal) + self.rng.normal(0.0, 4 * spread, size=N_ARM_JOINTS)
+                if not self._sweep_collides([via, goal]):
+                    return [via, goal]
         for clear in self._clear_postures:
             goal = self._plan_posture(clear, position, rotation)
             if goal is not None and not self._sweep_collides([clear, goal]):
-                yield from self._joint_move(phase, [clear, goal])
-                yield from self._arrive(phase, position, rotation, speed)
-                return
-        start = self.reference_position
-        front_y = FRONT_Y - self.rng.uniform(0.0, spread)
-        lateral = self.rng.normal(0.0, spread / 2, size=2)
-        cross = np.array([position[0] + lateral[0], min(front_y, position[1]), position[2] + lateral[1]])
-        waypoints = [cross, position]
-        if start[1] > front_y:  # deep among the cabinets: first back out
-            waypoints.insert(0, np.array([start[0], front_y, start[2]]))
-        yield from self.move(phase, waypoints, rotation, speed, tolerance=0.02)
+                return [clear, goal]
+        return None
 
     def _arrive(self, phase: str, position: np.ndarray, rotation: np.ndarray, speed: float) -> Iterator[Command]:
         """Let a swinging, lagging arm settle at the pre-pose: the approach that follows is a

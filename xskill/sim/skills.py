@@ -45,7 +45,9 @@ def move_kettle(op: Operator) -> Iterator[Command]:
     rotation = gripper_rotation(pitch=KETTLE_PITCH, roll=np.pi / 2)
     approach = rotation[:, 2]
     handle = op.jitter(op.site("kettle_site"), contact=True)
-    yield from op.transit("kettle:reach", op.jitter(handle - 1.5 * PRE_GRASP_DISTANCE * approach), rotation, TRANSIT_SPEED,
+    # Twice the usual pre-grasp distance: nearer, the fingers come within a swing's clearance
+    # of the kettle, and every swing to it is refused.
+    yield from op.transit("kettle:reach", op.jitter(handle - 2.0 * PRE_GRASP_DISTANCE * approach), rotation, TRANSIT_SPEED,
                           GRIPPER_OPEN)
     grasp = handle - 0.015 * approach
     yield from op.hesitate("kettle:reach")

@@ -14,6 +14,7 @@ is kept: on a shared machine a single timing varies by up to 1.5x from run to ru
 from __future__ import annotations
 
 import argparse
+import itertools
 import shutil
 import tempfile
 import time
@@ -114,7 +115,7 @@ def ingest_run(root: Path, logs: list[Path], videos: list[Path], workers: int):
     """The ingest stage as shipped; each call runs it in a new run folder under `root`."""
     profile = load_profile("tiny", ["collect.enabled=false", f"engine.workers={workers}", "ingest.render_sphere=false",
                                     f"ingest.teleop={[str(p) for p in logs]}", f"ingest.videos={[str(p) for p in videos]}"])
-    calls = iter(range(1_000_000))
+    calls = itertools.count()
 
     def run() -> None:
         folder = root / f"run{next(calls)}"

@@ -7,6 +7,7 @@ the measured end-effector error), leading by the velocity the joint damping abso
 transits swing in joint space after a collision check against the kitchen as it stands.
 """
 
+import itertools
 import math
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -267,13 +268,14 @@ class Operator:
                                  joint_step=TRANSIT_JOINT_STEP)
         start = self.reference_position
         path = self._clear_swing(position, rotation)
-        front_y = FRONT_Y - self.rng.uniform(0.0, spread) if path is None else FRONT_Y
-        if path is None and start[1] > front_y:
-            # Deep among the cabinets with every swing blocked (both upper doors open, say): back
-            # out in front of them and look for a swing from there.
-            yield from self.move(phase, [np.array([start[0], front_y, start[2]])], self.reference_rotation, speed,
-                                 tolerance=0.02, max_settle=0)
-            path = self._clear_swing(position, rotation, extra_vias=EXTRA_VIAS)
+        if path is None:
+            front_y = FRONT_Y - self.rng.uniform(0.0, spread)
+            if start[1] > front_y:
+                # Deep among the cabinets with every swing blocked (both upper doors open, say):
+                # back out in front of them and look for a swing from there.
+                yield from self.move(phase, [np.array([start[0], front_y, start[2]])], self.reference_rotation, speed,
+                                     tolerance=0.02, max_settle=0)
+                path = self._clear_swing(position, rotation, extra_vias=EXTRA_VIAS)
         if path is not None:
             yield from self._joint_move(phase, path)
             yield from self._arrive(phase, position, rotation, speed)
@@ -293,14 +295,17 @@ class Operator:
         goal = self._plan_posture(self.start_posture, position, rotation)
         if goal is not None:
             spread = self.variation.approach_spread
-            via = 0.5 * (self.arm_target + goal) + self.rng.normal(0.0, spread, size=N_ARM_JOINTS)
-            for path in ([via, goal], [self.start_posture, goal]):
+
+            def via(scale: float) -> np.ndarray:
+                return 0.5 * (self.arm_target + goal) + self.rng.normal(0.0, scale * spread, size=N_ARM_JOINTS)
+
+            # The wider vias are drawn only when asked for and needed: unblocked transits use the
+            # random stream as they always did.
+            paths = itertools.chain([[via(1.0), goal], [self.start_posture, goal]],
+                                    ([via(4.0), goal] for _ in range(extra_vias)))
+            for path in paths:
                 if not self._sweep_collides(path):
                     return path
-            for _ in range(extra_vias):  # wider spread vias, drawn only when asked for
-                via = 0.5 * (self.arm_target + goal) + self.rng.normal(0.0, 4 * spread, size=N_ARM_JOINTS)
-                if not self._sweep_collides([via, goal]):
-                    return [via, goal]
         for clear in self._clear_postures:
             goal = self._plan_posture(clear, position, rotation)
             if goal is not None and not self._sweep_collides([clear, goal]):

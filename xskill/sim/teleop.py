@@ -4,6 +4,7 @@ Frames are rendered afterwards from the recorded sim states (exact, and failed a
 never rendered).
 """
 
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -149,14 +150,12 @@ def measure_reliability(n_episodes: int, seed: int, variation: TeleopVariation |
     rng = np.random.default_rng(seed)
     per_task = {task: {"attempts": 0, "successes": 0, "steps": [], "failures": {}} for task in TASKS}
     lengths, successes = [], 0
-    phase_steps: dict[str, int] = {}  # by kind of phase (reach, approach, pull, ...), all tasks
+    phase_steps: Counter[str] = Counter()  # by kind of phase (reach, approach, pull, ...), all tasks
     for episode in range(n_episodes):
         order = random_task_order(rng)
         demo = demonstrate(order, seed=seed * 1_000_003 + episode, variation=variation, max_steps=max_steps)
         successes += demo.success
-        for phase in demo.phases:
-            kind = phase.split(":")[-1]
-            phase_steps[kind] = phase_steps.get(kind, 0) + 1
+        phase_steps.update(phase.split(":")[-1] for phase in demo.phases)
         if demo.success:
             lengths.append(len(demo))
         for attempt in demo.task_attempts:
@@ -175,6 +174,5 @@ def measure_reliability(n_episodes: int, seed: int, variation: TeleopVariation |
         "demo_successes": successes,
         "mean_demo_length": float(np.mean(lengths)) if lengths else float("nan"),
         "per_task": per_task,
-        "phase_share": {kind: n / max(1, sum(phase_steps.values())) for kind, n in
-                        sorted(phase_steps.items(), key=lambda item: -item[1])},
+        "phase_share": {kind: n / max(1, phase_steps.total()) for kind, n in phase_steps.most_common()},
     }

@@ -51,14 +51,15 @@ stages:
     params: [seed, engine.device, augment.crop, sat]
     outs: [sat.pt, curves.parquet, metrics.json]
   policy-train:
-    help: Skill-conditioned diffusion policy, trained on the robot episodes with their own z.
+    help: "Diffusion policy conditioned on the robot episodes' own z (or their sub-task, or nothing; see policy.condition), with closed-loop checks during training."
     module: xskill.stages.policy_train
     deps: [ingest, augment, skill-embed]
-    params: [seed, engine.device, augment.crop, policy]
+    # sim.init_noise and eval.*: the closed-loop checks during training (policy.eval_every)
+    params: [seed, engine.device, augment.size, augment.crop, policy, sim.init_noise, eval.obs_noise, eval.max_steps, eval.seed]
     outs: [policy.pt, curves.parquet]
   evaluate:
-    help: Rollouts in the kitchen prompted by unseen task orders (same embodiment, other embodiment at each speed, and controls); results table.
+    help: Rollouts in the kitchen prompted by unseen task orders (same embodiment, other embodiment at each speed, and a control; or the task / none conditions); results table.
     module: xskill.stages.evaluate
     deps: [ingest, augment, skill-embed, sat-train, policy-train]
-    params: [seed, sim, augment, skill, policy.obs, eval]
+    params: [seed, sim, augment, skill, policy.obs, policy.condition, eval]
     outs: [rollouts.parquet, rollouts.zarr, results.json, results.md]

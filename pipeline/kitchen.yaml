@@ -1,4 +1,4 @@
-# kitchen: a real run on a CPU (about 95 min on 2 cores). Skill discovery from video (both embodiments),
+# kitchen: a real run on a CPU. Skill discovery from video (both embodiments),
 # a low-dimensional state policy conditioned on z, smaller networks and fewer iterations than the
 # paper so every stage fits the machine; everything else as the paper.
 seed: 0
@@ -14,30 +14,46 @@ collect:
   train_episodes: 150
   prompt_episodes: 1
 augment:
-  size: 124
-  crop: 112
+  # 64 px frames: a third of the encoder's cost at 112 px, and doors, kettle and sphere stay visible.
+  size: 72
+  crop: 64
 skill:
+  # The authors' time scale: a clip spans ~2 s (their 9 sampled frames of 100 per episode), long
+  # enough for a door to open or the kettle to move the same way in both embodiments; the TCN
+  # windows count frames on that scale too (see README, "Deviations").
+  clip_len: 24
+  tcn_pos_window: 12
+  tcn_neg_window: 36
   frames_per_video: 50
   width: 128
-  layers: 4
+  layers: 2
   ff: 512
   prototypes: 128
   batch_videos: 8
-  # ~38 steps per iteration (300 videos / 8); one step is ~6 s on this 2-core CPU.
-  iterations: 8
+  # 3e-4: at 1e-3 a fresh encoder can settle in the collapsed state (both losses at chance).
+  lr: 3.0e-4
+  freeze_prototypes_iters: 1
+  # ~38 steps per iteration (300 videos / 8); ~1.2 s a step on this 2-core CPU.
+  iterations: 30
+  eval_every: 100
   embed_batch: 256
 sat:
   tokens: 100
-  layers: 4
-  # An epoch is every robot frame (~50k, ~195 steps of ~2 s here): three epochs fit the machine.
+  layers: 2
+  # An epoch is every robot frame (~50k, ~195 steps of 256).
   epochs: 3
   batch: 256
 policy:
   obs: state
-  # 64/128/256 costs 0.5-0.7 s per step of 256 here; 128/256/512 costs ten times more (~6 s).
-  down_dims: [64, 128, 256]
-  epochs: 12
+  # Predicting the clean chunk at lr 1e-3 learns several times faster per CPU-second than
+  # predicting the noise at 1e-4 (README, "The policy on a CPU"); 32/64/128 costs 1 ms per sample.
+  prediction: sample
+  down_dims: [32, 64, 128]
+  lr: 1.0e-3
+  epochs: 30
   batch: 256
+  eval_every: 1000
+  eval_rollouts: 4
 eval:
   max_steps: 480
   rollouts: 50

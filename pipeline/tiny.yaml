@@ -18,13 +18,18 @@ augment:
   preview_clips: 4
 skill:
   frames_per_video: 32
+  clip_len: 24  # the kitchen's ~2 s time scale (see kitchen.yaml)
+  tcn_pos_window: 12
+  tcn_neg_window: 36
   width: 64
   layers: 2
   ff: 128
   prototypes: 128  # more prototypes than width: a small encoder otherwise collapses to one z
   freeze_prototypes_iters: 1
   batch_videos: 4
-  iterations: 24  # ~150 steps: at lr 1e-4 the losses leave the collapsed level after ~50
+  lr: 3.0e-4
+  iterations: 24  # ~150 steps
+  eval_every: 50
   embed_batch: 64
 sat:
   tokens: 32
@@ -34,10 +39,14 @@ sat:
   batch: 128
 policy:
   obs: state
-  down_dims: [64, 128, 256]
+  prediction: sample
+  down_dims: [32, 64, 128]
+  lr: 1.0e-3
   epochs: 8
   batch: 128
   warmup_steps: 20
+  eval_every: 200
+  eval_rollouts: 1
 eval:
   max_steps: 480
   rollouts: 2

@@ -9,6 +9,7 @@ from xskill.eval.alignment import (
     normalized_mutual_information,
     retrieval_chance,
     retrieval_top1,
+    skipped_label_metrics,
 )
 from xskill.eval.results import ablation_table
 
@@ -93,3 +94,18 @@ def test_ablation_table_rows_and_the_papers_numbers():
     assert rows["32"] == "| 32 | 50.0 | 25.0 | 12.5 | 91.6 / 67.5 / 48.7 |"  # ours beside the paper's K = 32
     assert rows["128"].startswith("| 128 | not run | not run | not run | 95.8")
     assert rows["64"] == "| 64 | 100.0 | 0.0 | 0.0 | - |"  # a K the paper did not report
+
+
+def test_unlabelled_videos_skip_the_label_metrics_that_need_them():
+    """Real human videos come without sub-task labels: the robot-side metrics remain, the
+    cross-embodiment ones are skipped with a reason, nothing crashes."""
+    rng = np.random.default_rng(0)
+    labels = np.r_[rng.integers(0, 3, 40), np.full(30, -1)]
+    embodiment = np.r_[np.full(40, "robot"), np.full(30, "human")]
+    ids = rng.integers(0, 5, 70)
+    metrics = alignment_metrics(ids, rng.normal(size=(70, 4)), labels, embodiment)
+    assert {"nmi", "nmi/robot", "shared_prototypes"} <= set(metrics)
+    assert not any(k.startswith(("retrieval", "distribution_similarity", "nmi/human")) for k in metrics)
+    skipped = skipped_label_metrics(labels, embodiment)
+    assert set(skipped) == {"nmi/human", "distribution_similarity", "retrieval"} and "human" in skipped["retrieval"]
+    assert skipped_label_metrics(np.r_[labels[:40], labels[:30]], embodiment) == {}

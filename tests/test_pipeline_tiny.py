@@ -36,7 +36,7 @@ def test_tiny_profile_end_to_end(tmp_path):
     metrics = json.loads((run / "prototype-cluster" / "metrics.json").read_text())
     assert 0.0 <= metrics["trained"]["nmi"] <= 1.0 and "untrained" in metrics
     results = json.loads((run / "evaluate" / "results.json").read_text())
-    assert set(results) == {"same", "cross_x1", "cross_x1.5", "oracle", "zero"}
+    assert set(results) == {"same", "cross_x1", "cross_x1.5", "tracked"}
     assert all(0.0 <= c["score"] <= 1.0 for c in results.values())
     table_md = (run / "evaluate" / "results.md").read_text()
     assert "| XSkill, paper (K = 128) | 95.8 | 89.4 | 70.2 |" in table_md and "xskill, this run" in table_md

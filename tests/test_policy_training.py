@@ -132,3 +132,41 @@ def test_checkpoint_is_plain_data_and_refuses_other_settings(tmp_path):
         train_policy(
             episodes, resume_params().model_copy(update={"down_dims": (8, 8)}), tmp_path, "cpu", seed=0
         )
+
+
+def test_near_constant_dimension_does_not_amplify_evaluation_noise(tmp_path):
+    """A dimension that barely moves in training (a door never opened) must not turn sensor noise of
+    the evaluation's size (0.01) into a different action: the normaliser floors its range."""
+    params = PolicyParams(
+        obs="state", down_dims=(32, 64), pred_horizon=8, action_horizon=4, train_timesteps=20,
+        inference_steps=10, prediction="sample", lr=3e-3, warmup_steps=10, batch=30, epochs=150,
+        checkpoint_every=10_000,
+    )
+    ep = smooth_episode(30)
+    ep["obs"]["object_qpos"] = ep["obs"]["object_qpos"] + np.linspace(0, 1e-3, 30, dtype=np.float32)[:, None]
+    policy, _ = train_policy([ep], params, tmp_path, "cpu", seed=0)
+
+    windows = PolicyWindows([ep], params.obs_horizon, params.pred_horizon)
+    batch = to_torch(windows.batch(np.arange(30)), "cpu")
+    noisy = dict(batch["obs"])
+    noisy["object_qpos"] = noisy["object_qpos"] + 0.01 * torch.randn(noisy["object_qpos"].shape,
+                                                                     generator=torch.Generator().manual_seed(1))
+    clean_action = policy.predict_action(batch["obs"], batch["z"], generator=torch.Generator().manual_seed(0))
+    noisy_action = policy.predict_action(noisy, batch["z"], generator=torch.Generator().manual_seed(0))
+    # actions span [-1, 1]; a min-max normaliser without a floor maps this noise ~20 ranges out
+    assert (noisy_action - clean_action).abs().mean() < 0.05
+
+
+@pytest.mark.parametrize("condition", ["task", "none"])
+def test_policy_trains_with_a_task_or_no_condition(tmp_path, condition):
+    params = PolicyParams(obs="state", condition=condition, down_dims=(16, 32), pred_horizon=8, action_horizon=4,
+                          train_timesteps=10, inference_steps=4, batch=16, epochs=2, checkpoint_every=10_000)
+    ep = smooth_episode(20, z_dim=3)
+    if condition == "none":
+        ep["z"] = np.zeros((20, 0), np.float32)
+    tasks = ["kettle", "microwave", "slide_cabinet"] if condition == "task" else []
+    policy, curve = train_policy([ep], params, tmp_path, "cpu", seed=0, tasks=tasks)
+    assert np.isfinite(curve.rows[-1]["loss"]) and policy.tasks == tasks
+    obs = {k: torch.from_numpy(v[:2])[None] for k, v in ep["obs"].items()}
+    condition_vector = policy.task_condition("microwave") if condition == "task" else torch.zeros(1, 0)
+    assert policy.predict_action(obs, condition_vector).shape == (1, 4, 3)

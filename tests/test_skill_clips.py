@@ -3,7 +3,7 @@
 import numpy as np
 import torch
 
-from xskill.data.clips import iter_episode_clips, sample_clips, sample_starts
+from xskill.data.clips import sample_clips, sample_starts
 from xskill.data.sources import ArrayFrameSource
 
 
@@ -54,13 +54,3 @@ def test_sample_clips_all_frames():
     assert clips.shape == (1, 5, 4, 4, 4, 3)
     expected = np.minimum(starts[0].numpy()[:, None] + np.arange(4), 19)
     assert clips[0, :, :, 0, 0, 0].numpy().tolist() == expected.tolist()
-
-
-def test_embedding_iterator_covers_every_start_in_batches():
-    source = ArrayFrameSource([indexed_episode(11)])
-    batches = list(iter_episode_clips(source, 0, np.array([0, 3]), batch=4))
-    assert [len(s) for s, _ in batches] == [4, 4, 3]
-    starts = np.concatenate([s for s, _ in batches])
-    clips = np.concatenate([c.numpy() for _, c in batches])
-    assert starts.tolist() == list(range(11))
-    assert clips[:, 1, 0, 0, 0].tolist() == [min(t + 3, 10) for t in range(11)]

@@ -53,7 +53,7 @@ def small_params(**changes):
 
 
 def without_timing(rows):
-    return [{k: v for k, v in row.items() if k not in ("data_s", "step_s", "clips_per_s")} for row in rows]
+    return [{k: v for k, v in row.items() if k not in ("data_s", "step_s", "clips_per_s", "train_s")} for row in rows]
 
 
 def test_short_training_lowers_the_loss(tmp_path):

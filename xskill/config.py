@@ -118,7 +118,11 @@ class SkillParams(Section):
     batch_videos: int = Field(16, ge=1, description="videos per optimisation batch (one embodiment)")
     iterations: int = Field(100, ge=1, description="passes over the videos (the paper's epochs)")
     lr: float = Field(1e-4, gt=0)
+    warmup_steps: int = Field(0, ge=0, description="linear learning-rate warm-up (a fresh encoder collapses at a high lr)")
     checkpoint_every: int = Field(50, ge=1, description="optimizer steps between checkpoints")
+    eval_every: int = Field(0, ge=0, description="optimizer steps between alignment checks during training (0: none)")
+    eval_episodes: int = Field(8, ge=1, description="labelled episodes per embodiment in an alignment check")
+    eval_stride: int = Field(4, ge=1, description="every n-th frame of those episodes is embedded for the check")
     embed_batch: int = Field(128, ge=1, description="clips per forward pass when embedding")
     retrieval_queries: int = Field(5000, ge=1, description="human frames sampled for the retrieval metric")
 
@@ -135,6 +139,8 @@ class SatParams(Section):
     epochs: int = Field(50, ge=1)
     batch: int = Field(64, ge=1)
     lr: float = Field(1e-4, gt=0)
+    obs_range_floor: float = Field(0.2, gt=0, description="smallest range a low-dim obs dimension is normalised by")
+    obs_noise: float = Field(0.01, ge=0, description="std of the training-time noise on low-dim observations")
     holdout_fraction: float = Field(0.1, ge=0, lt=1)
     checkpoint_every: int = Field(200, ge=1)
 
@@ -143,13 +149,21 @@ class PolicyParams(Section):
     """Skill-conditioned diffusion policy."""
 
     obs: Literal["state", "image+proprio"] = "state"
+    condition: Literal["z", "task", "none"] = Field(
+        "z", description="z: discovered skills (XSkill); task: the current sub-task, one-hot (upper bound); none: no skill"
+    )
     image_feature: int = Field(64, ge=1, description="ResNet18 output per image")
+    obs_range_floor: float = Field(0.2, gt=0, description="smallest range a low-dim obs dimension is normalised by")
+    obs_noise: float = Field(0.01, ge=0, description="std of the training-time noise on low-dim observations")
     obs_horizon: int = Field(2, ge=1)
     pred_horizon: int = Field(16, ge=1)
     action_horizon: int = Field(8, ge=1)
     down_dims: tuple[int, ...] = (256, 512, 1024)
     kernel: int = Field(5, ge=1)
     groups: int = Field(8, ge=1)
+    prediction: Literal["epsilon", "sample"] = Field(
+        "epsilon", description="what the denoiser predicts: the noise (Chi et al.) or the clean action chunk"
+    )
     train_timesteps: int = Field(100, ge=1, description="DDPM steps in training")
     inference_steps: int = Field(10, ge=1, description="DDIM steps per action chunk")
     ema_power: float = 0.75
@@ -159,6 +173,8 @@ class PolicyParams(Section):
     batch: int = Field(128, ge=1)
     epochs: int = Field(100, ge=1)
     checkpoint_every: int = Field(500, ge=1)
+    eval_every: int = Field(0, ge=0, description="optimizer steps between closed-loop checks (0: none)")
+    eval_rollouts: int = Field(4, ge=1, description="rollouts of the held-out order per closed-loop check")
 
 
 class EvalParams(Section):

@@ -8,7 +8,7 @@ store reads each chunk once.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -47,13 +47,3 @@ def sample_clips(
     starts = np.stack([sample_starts(lengths[e], clips_per_video, rng) for e in episodes])
     clips = np.stack([read_clips(source, e, s, offsets) for e, s in zip(episodes, starts, strict=True)])
     return torch.from_numpy(clips), torch.from_numpy(starts)
-
-
-def iter_episode_clips(
-    source: FrameSource, episode: int, offsets: np.ndarray, batch: int
-) -> Iterator[tuple[np.ndarray, torch.Tensor]]:
-    """Every start t of one episode, in order, as (starts, uint8 clips (B, T_used, H, W, 3)) batches."""
-    length = source.lengths[episode]
-    for first in range(0, length, batch):
-        starts = np.arange(first, min(first + batch, length))
-        yield starts, torch.from_numpy(read_clips(source, episode, starts, offsets))

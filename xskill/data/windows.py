@@ -121,6 +121,17 @@ class SkillAlignmentSamples(EpisodeArrays):
         }
 
 
+def add_observation_noise(obs: Mapping[str, torch.Tensor], std: float, generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """N(0, std) on every float observation (joint and object positions), none on camera images:
+    the noise evaluation adds, so the models learn to read through it."""
+    if std == 0:
+        return dict(obs)
+    return {
+        k: v + std * torch.randn(v.shape, generator=generator, device=v.device) if v.is_floating_point() else v
+        for k, v in obs.items()
+    }
+
+
 def to_torch(batch: Any, device: torch.device | str) -> Any:
     """Nested dict of numpy arrays -> same structure of tensors on `device`."""
     if isinstance(batch, Mapping):

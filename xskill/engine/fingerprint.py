@@ -132,16 +132,22 @@ def _parsed_imports(path: Path, module: str, size: int, mtime_ns: int) -> frozen
     return frozenset(m for m in found if m == top or m.startswith(top + "."))
 
 
+# The profile schema: a stage's parameter values are already a component of its fingerprint, so a
+# new key for one stage (or a new validation rule) must not rerun every stage that reads a profile.
+SCHEMA_MODULES = frozenset({"xskill.config"})
+
+
 def code_hash(module: str) -> str:
     """Hash of the source of `module` and every module of its package that it reaches through
-    imports (third-party code is pinned by the install, not hashed)."""
+    imports (third-party code is pinned by the install, not hashed; the profile schema is covered
+    by the parameter values)."""
     top = importlib.import_module(module.split(".")[0])
     root = Path(top.__file__).resolve().parents[1]
     seen: dict[str, Path] = {}
     todo = [module]
     while todo:
         name = todo.pop()
-        if name in seen:
+        if name in seen or name in SCHEMA_MODULES:
             continue
         path = _module_file(root, name)
         if path is None:  # a name imported from a module, not a module itself

@@ -76,7 +76,8 @@ def alignment_metrics(
     Exactly two embodiments are expected. Keys: nmi, nmi/<embodiment>, distribution_similarity
     (mean over sub-tasks both embodiments show), distribution_similarity/<label>,
     retrieval/<a>_to_<b> and retrieval_chance/<a>_to_<b> in both directions, shared_prototypes
-    (share of the prototypes in use that both embodiments use).
+    (share of the prototypes in use that both embodiments use). A metric needing labels that an
+    embodiment lacks (unlabelled videos) is left out; `skipped_label_metrics` says which and why.
     """
     prototype_ids, labels, embodiment = np.asarray(prototype_ids), np.asarray(labels), np.asarray(embodiment)
     names = list(np.unique(embodiment))
@@ -84,12 +85,18 @@ def alignment_metrics(
         raise ValueError(f"alignment needs exactly two embodiments, got {names}")
     known = labels >= 0
     side = {name: embodiment == name for name in names}
-    metrics = {"nmi": normalized_mutual_information(prototype_ids[known], labels[known])}
+    used = [set(np.unique(prototype_ids[side[name]])) for name in names]
+    metrics = {"shared_prototypes": len(used[0] & used[1]) / max(len(used[0] | used[1]), 1)}
+    if known.any():
+        metrics["nmi"] = normalized_mutual_information(prototype_ids[known], labels[known])
     for name in names:
         frames = known & side[name]
-        metrics[f"nmi/{name}"] = normalized_mutual_information(prototype_ids[frames], labels[frames])
+        if frames.any():
+            metrics[f"nmi/{name}"] = normalized_mutual_information(prototype_ids[frames], labels[frames])
 
     first, second = (side[name] & known for name in names)
+    if not (first.any() and second.any()):
+        return metrics
     bins = prototype_ids.max() + 1
     similarities = []
     for label in np.intersect1d(labels[first], labels[second]):
@@ -107,7 +114,19 @@ def alignment_metrics(
     ]:
         metrics[f"retrieval/{a}_to_{b}"] = retrieval_top1(z[query], labels[query], z[ref], labels[ref])
         metrics[f"retrieval_chance/{a}_to_{b}"] = retrieval_chance(labels[query], labels[ref])
-
-    used = [set(np.unique(prototype_ids[side[name]])) for name in names]
-    metrics["shared_prototypes"] = len(used[0] & used[1]) / max(len(used[0] | used[1]), 1)
     return metrics
+
+
+def skipped_label_metrics(labels: np.ndarray, embodiment: np.ndarray) -> dict[str, str]:
+    """The label metrics `alignment_metrics` cannot compute on these frames, each with the reason."""
+    labels, embodiment = np.asarray(labels), np.asarray(embodiment)
+    unlabelled = [name for name in np.unique(embodiment) if not (labels[embodiment == name] >= 0).any()]
+    skipped = {}
+    for name in unlabelled:
+        skipped[f"nmi/{name}"] = f"no {name} frame has a known sub-task"
+    if unlabelled:
+        reason = f"needs sub-task labels on both embodiments; {', '.join(unlabelled)} has none"
+        skipped |= {"distribution_similarity": reason, "retrieval": reason}
+    if len(unlabelled) == len(np.unique(embodiment)):
+        skipped["nmi"] = "no frame has a known sub-task"
+    return skipped

@@ -17,34 +17,49 @@ def _cell(summary: dict, condition: str, key: str = "score") -> str:
     return f"{100 * summary[condition][key]:.1f}" if condition in summary else "-"
 
 
+CONTROL_LABELS = {
+    "tracked": "tracked z: the robot prompt's own z at its frame nearest the current state",
+    "task": "task: the first prompted sub-task not yet done, one-hot (upper bound of a skill channel)",
+    "none": "none: no skill conditioning",
+}
+
+
+def table_1_columns(speeds: list[float]) -> tuple[list[str], list[str]]:
+    return ["same"] + [f"cross_x{s:g}" for s in speeds], ["Same x1"] + [f"Cross x{s:g}" for s in speeds]
+
+
 def results_table(summary: dict, profile: Profile) -> str:
-    columns = ["same"] + [f"cross_x{s:g}" for s in profile.eval.speeds]
-    heads = ["Same x1"] + [f"Cross x{s:g}" for s in profile.eval.speeds]
     k = profile.skill.prototypes
-    paper = PAPER_TABLE_1.get(k, PAPER_TABLE_1[128])
-    n = summary[columns[0]]["rollouts"]
+    n = next(iter(summary.values()))["rollouts"]
     lines = [
-        f"# Results: profile {profile.name}, K = {k}, {n} rollouts per condition",
+        f"# Results: profile {profile.name}, policy.condition = {profile.policy.condition}, K = {k}, "
+        f"{n} rollouts per condition",
         "",
         "% of prompted sub-tasks completed in the prompted order (greedy in-order match).",
         "",
-        "| method | " + " | ".join(heads) + " |",
-        "|---|" + "---|" * len(heads),
-        f"| XSkill, paper (K = {k if k in PAPER_TABLE_1 else 128}) | " + " | ".join(str(paper.get(c, "-")) for c in columns) + " |",
-        "| xskill, this run | " + " | ".join(_cell(summary, c) for c in columns) + " |",
-        "| full-sequence success, this run | " + " | ".join(_cell(summary, c, "full_success") for c in columns) + " |",
-        "",
-        "Controls (no SAT; the prompt's embodiment does not apply):",
-        "",
-        "| control | score | full-sequence success |",
-        "|---|---|---|",
-        f"| oracle z (the robot prompt's own z at each step) | {_cell(summary, 'oracle')} | {_cell(summary, 'oracle', 'full_success')} |",
-        f"| z = 0 (no skill conditioning) | {_cell(summary, 'zero')} | {_cell(summary, 'zero', 'full_success')} |",
-        "",
-        "Per sub-task completion (any order), %:",
-        "",
     ]
-    conditions = [c for c in summary]
+    if profile.policy.condition == "z":
+        columns, heads = table_1_columns(profile.eval.speeds)
+        paper = PAPER_TABLE_1.get(k, PAPER_TABLE_1[128])
+        lines += [
+            "| method | " + " | ".join(heads) + " |",
+            "|---|" + "---|" * len(heads),
+            f"| XSkill, paper (K = {k if k in PAPER_TABLE_1 else 128}) | " + " | ".join(str(paper.get(c, "-")) for c in columns) + " |",
+            "| xskill, this run | " + " | ".join(_cell(summary, c) for c in columns) + " |",
+            "| full-sequence success, this run | " + " | ".join(_cell(summary, c, "full_success") for c in columns) + " |",
+            "",
+            f"Control without SAT: {CONTROL_LABELS['tracked']}: score {_cell(summary, 'tracked')}, "
+            f"full-sequence success {_cell(summary, 'tracked', 'full_success')}.",
+        ]
+    else:
+        condition = profile.policy.condition
+        lines += [
+            "| condition | score | full-sequence success |",
+            "|---|---|---|",
+            f"| {CONTROL_LABELS[condition]} | {_cell(summary, condition)} | {_cell(summary, condition, 'full_success')} |",
+        ]
+    lines += ["", "Per sub-task completion (any order), %:", ""]
+    conditions = list(summary)
     tasks = sorted({t for c in conditions for t in summary[c]["per_task"]})
     lines += ["| condition | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
     for c in conditions:
@@ -53,16 +68,19 @@ def results_table(summary: dict, profile: Profile) -> str:
 
 
 def ablation_table(param: str, variants: list[tuple[str, dict | None]], speeds: list[float]) -> str:
-    """One row per value of `param` (and the paper's row where it reports that K)."""
-    columns = ["same"] + [f"cross_x{s:g}" for s in speeds]
-    heads = ["Same x1"] + [f"Cross x{s:g}" for s in speeds]
+    """One row per value of `param` over every condition any variant evaluated (and the paper's row
+    where it reports that K)."""
+    columns, heads = table_1_columns(speeds)
+    seen = {c for _, summary in variants if summary for c in summary}
+    extra = [c for c in CONTROL_LABELS if c in seen]
+    columns, heads = columns + extra, heads + extra
     lines = [f"# Ablation over {param}", "", "% of prompted sub-tasks completed in order.", "",
-             f"| {param} | " + " | ".join(heads) + " | paper: " + " / ".join(heads) + " |",
+             f"| {param} | " + " | ".join(heads) + " | paper: " + " / ".join(heads[:1 + len(speeds)]) + " |",
              "|---|" + "---|" * (len(heads) + 1)]
     for value, summary in variants:
         ours = " | ".join(_cell(summary, c) for c in columns) if summary else " | ".join("not run" for _ in columns)
         paper = "-"
         if param == "skill.prototypes" and value.isdigit() and int(value) in PAPER_TABLE_1:
-            paper = " / ".join(str(PAPER_TABLE_1[int(value)].get(c, "-")) for c in columns)
+            paper = " / ".join(str(PAPER_TABLE_1[int(value)].get(c, "-")) for c in columns[: 1 + len(speeds)])
         lines.append(f"| {value} | {ours} | {paper} |")
     return "\n".join(lines) + "\n"

@@ -1,23 +1,108 @@
-"""One closed-loop rollout: the robot in the kitchen, steered by SAT and the diffusion policy.
+"""One closed-loop rollout: the robot in the kitchen, steered by a skill source and the diffusion policy.
 
-Every `action_horizon` steps (a replanning): SAT reads the prompt's skill tokens and the current
-observation and predicts z; the policy turns the last `obs_horizon` observations and z into an
-action chunk, of which `action_horizon` actions are executed. Conditions that bypass SAT pass a
-`z_schedule` instead (the oracle's own z per step, or zeros).
+Every `action_horizon` steps (a replanning) the skill source gives the policy its condition, then
+the policy turns the last `obs_horizon` observations and that condition into an action chunk, of
+which `action_horizon` actions are executed. Skill sources, one per `policy.condition`:
+- `SatSkill`   z from SAT reading the prompt's skill tokens and the current observation (XSkill);
+- `TaskSkill`  the one-hot of the first prompted sub-task not yet completed (the upper bound);
+- `TrackedPromptSkill`  the robot prompt's own z at the prompt frame nearest the current state
+               (a control: discovered skills without SAT);
+- `NoSkill`    nothing (an unconditioned policy).
 """
 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from xskill.data.frames import center_crop, square_resize
+from xskill.eval.metrics import in_order_completed
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
 from xskill.models.sat import SkillAlignmentTransformer, sample_skill_tokens
 from xskill.sim.kitchen import KitchenEnv
+
+
+class SatSkill:
+    """XSkill: SAT predicts the skill to execute from the prompt's skill list and the current state."""
+
+    records_z = True
+
+    def __init__(self, sat: SkillAlignmentTransformer, prompt_z: np.ndarray):
+        self.sat = sat
+        self.prompt_z = prompt_z
+        self.tokens: torch.Tensor | None = None
+
+    def start(self, rng: np.random.Generator) -> None:
+        """One draw of the prompt's skill tokens per rollout, in time order."""
+        self.tokens = torch.from_numpy(sample_skill_tokens(self.prompt_z, self.sat.params.tokens, rng)).float()[None]
+
+    def __call__(self, obs: dict[str, torch.Tensor], completed: Sequence[str]) -> torch.Tensor:
+        return self.sat.predict(obs, self.tokens)
+
+
+class TaskSkill:
+    """The ground-truth skill channel: the first prompted sub-task the robot has not completed yet."""
+
+    records_z = False
+
+    def __init__(self, policy: SkillConditionedDiffusionPolicy, prompted: Sequence[str]):
+        self.policy = policy
+        self.prompted = list(prompted)
+
+    def start(self, rng: np.random.Generator) -> None:
+        pass
+
+    def __call__(self, obs: dict[str, torch.Tensor], completed: Sequence[str]) -> torch.Tensor:
+        remaining = [t for t in self.prompted if t not in completed]
+        return self.policy.task_condition(remaining[0] if remaining else None)
+
+
+class TrackedPromptSkill:
+    """A control without SAT that stays in step with the rollout: the z of the robot prompt's frame
+    whose state is nearest the robot's current one, searched only forward (within `window` steps)
+    from the last match, so it follows the prompt at the rollout's own pace."""
+
+    records_z = True
+
+    def __init__(self, policy: SkillConditionedDiffusionPolicy, prompt_obs: dict[str, np.ndarray],
+                 prompt_z: np.ndarray, window: int = 40):
+        """prompt_obs: the prompt's low-dim observations (T, dim) per key; prompt_z (T, D) on the same clock."""
+        self.keys = policy.obs_encoder.lowdim_keys
+        self.normalizers = policy.obs_encoder.normalizers
+        self.states = self._state({k: torch.from_numpy(prompt_obs[k]).float() for k in self.keys})
+        self.prompt_z = torch.from_numpy(np.asarray(prompt_z, np.float32))
+        self.window = window
+        self.index = 0
+
+    def _state(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        return torch.cat([self.normalizers[k].normalize(obs[k].float()) for k in self.keys], dim=-1)
+
+    def start(self, rng: np.random.Generator) -> None:
+        self.index = 0
+
+    def __call__(self, obs: dict[str, torch.Tensor], completed: Sequence[str]) -> torch.Tensor:
+        ahead = self.states[self.index : self.index + self.window]
+        self.index += int((ahead - self._state(obs)).square().sum(-1).argmin())
+        return self.prompt_z[self.index][None]
+
+
+class NoSkill:
+    """An unconditioned policy: an empty condition."""
+
+    records_z = False
+
+    def start(self, rng: np.random.Generator) -> None:
+        pass
+
+    def __call__(self, obs: dict[str, torch.Tensor], completed: Sequence[str]) -> torch.Tensor:
+        return torch.zeros(1, 0)
+
+
+SkillSource = SatSkill | TaskSkill | TrackedPromptSkill | NoSkill
 
 
 @dataclass
@@ -53,43 +138,59 @@ def _stack(history: deque) -> dict[str, torch.Tensor]:
 def rollout(
     env: KitchenEnv,
     policy: SkillConditionedDiffusionPolicy,
-    sat: SkillAlignmentTransformer | None,
-    prompt_z: np.ndarray | None,
-    z_schedule: np.ndarray | None,
+    skill: SkillSource,
     obs_spec: ObservationSpec,
     seed: int,
     max_steps: int,
 ) -> tuple[list[str], RolloutRecord]:
-    """Returns the sub-tasks completed, in order, and the recorded trajectory."""
+    """Returns the sub-tasks completed, in order, and the recorded trajectory (z_pred only when the
+    skill source predicts a z)."""
     rng = np.random.default_rng(seed)
     generator = torch.Generator().manual_seed(seed)
     obs, info = env.reset(seed=seed)
     obs_horizon = policy.params.obs_horizon
     history = deque([policy_observation(obs, obs_spec)] * obs_horizon, maxlen=obs_horizon)
-    tokens = None
-    if sat is not None:  # one draw of the prompt's skill tokens per rollout, in time order
-        tokens = torch.from_numpy(sample_skill_tokens(prompt_z, sat.params.tokens, rng)).float()[None]
+    skill.start(rng)
     record = RolloutRecord()
-    done_before: list[str] = []
+    completed: list[str] = []
     step = 0
     while step < max_steps:
         stacked = _stack(history)
-        if sat is not None:
-            z = sat.predict({k: v[:, -1] for k, v in stacked.items()}, tokens)
-        else:
-            z = torch.from_numpy(z_schedule[min(step, len(z_schedule) - 1)]).float()[None]
+        z = skill({k: v[:, -1] for k, v in stacked.items()}, completed)
         chunk = policy.predict_action(stacked, z, generator=generator)[0].numpy()
         for action in chunk:
             record.qpos.append(obs["qpos"])
             record.action.append(action)
-            record.z_pred.append(z[0].numpy())
+            if skill.records_z:
+                record.z_pred.append(z[0].numpy())
             record.sim_state.append(env.get_sim_state())
             obs, _, _, truncated, info = env.step(action)
             history.append(policy_observation(obs, obs_spec))
             step += 1
-            new = info["completed"][len(done_before):]
+            new = info["completed"][len(completed):]
             record.completion_steps += [step] * len(new)
-            done_before = list(info["completed"])
+            completed = list(info["completed"])
             if truncated or step >= max_steps:
                 break
-    return done_before, record
+    return completed, record
+
+
+def rollout_scores(
+    env: KitchenEnv,
+    policy: SkillConditionedDiffusionPolicy,
+    skill: SkillSource,
+    obs_spec: ObservationSpec,
+    seeds: Sequence[int],
+    max_steps: int,
+    prompted: Sequence[str],
+) -> dict[str, float]:
+    """A closed-loop check: mean in-order score, full-sequence success and per-sub-task completion
+    over rollouts of one prompted order, one per seed."""
+    matched, done = [], []
+    for seed in seeds:
+        completed, _ = rollout(env, policy, skill, obs_spec, seed, max_steps)
+        matched.append(in_order_completed(prompted, completed))
+        done.append(completed)
+    scores = {"score": float(np.mean(matched)) / len(prompted),
+              "full_success": float(np.mean([m == len(prompted) for m in matched]))}
+    return scores | {f"done_{t}": float(np.mean([t in d for d in done])) for t in prompted}

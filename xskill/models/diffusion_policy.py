@@ -1,10 +1,12 @@
-"""Skill-conditioned diffusion policy pi(a_t..t+H | o_{t-To+1..t}, z_t).
+"""Skill-conditioned diffusion policy pi(a_t..t+H | o_{t-To+1..t}, c_t).
 
-Training adds DDPM noise to a normalised action chunk and regresses the noise; inference runs
-DDIM with few steps (same betas) for real-time control. The condition is the features of the
-last `obs_horizon` observations ++ the skill vector z. The action chunk is aligned as in
-diffusion_policy: it starts at the oldest observed step t-To+1, so the actions to execute now are
-the slice from index To-1.
+Training adds DDPM noise to a normalised action chunk and regresses the noise (`prediction:
+epsilon`, Chi et al.) or the clean chunk (`sample`); inference runs DDIM with few steps (same
+betas) for real-time control. The condition is the features of the last `obs_horizon`
+observations ++ the skill condition c_t, which `policy.condition` picks: the skill vector z
+(XSkill), a one-hot of the current sub-task over `tasks` (the upper bound a perfect skill channel
+gives), or nothing. The action chunk is aligned as in diffusion_policy: it starts at the oldest
+observed step t-To+1, so the actions to execute now are the slice from index To-1.
 
 Normalisers (low-dim obs in the encoder, actions here) are buffers of the module, so a saved
 policy carries them.
@@ -12,7 +14,7 @@ policy carries them.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -31,15 +33,25 @@ BETA_SCHEDULE = "squaredcos_cap_v2"
 
 class SkillConditionedDiffusionPolicy(nn.Module):
     def __init__(
-        self, obs_shapes: Mapping[str, tuple[int, ...]], action_dim: int, z_dim: int, params: PolicyParams
+        self,
+        obs_shapes: Mapping[str, tuple[int, ...]],
+        action_dim: int,
+        z_dim: int,
+        params: PolicyParams,
+        tasks: Sequence[str] = (),
     ):
+        """z_dim: width of the skill condition (0 for `condition: none`); tasks: the sub-task
+        vocabulary of a `condition: task` policy, in one-hot order."""
         super().__init__()
         if params.obs_horizon - 1 + params.action_horizon > params.pred_horizon:
             raise ValueError("obs_horizon - 1 + action_horizon must not exceed pred_horizon")
+        if params.condition == "task" and z_dim != len(tasks):
+            raise ValueError(f"a task-conditioned policy needs one condition entry per task ({len(tasks)}), got {z_dim}")
         self.params = params
         self.obs_shapes = {k: tuple(int(d) for d in v) for k, v in obs_shapes.items()}
         self.action_dim = action_dim
         self.z_dim = z_dim
+        self.tasks = list(tasks)
         self.obs_encoder = make_obs_encoder(params.obs, self.obs_shapes, params.image_feature)
         self.action_normalizer = MinMaxNormalizer(action_dim)
         cond_dim = params.obs_horizon * self.obs_encoder.out_dim + z_dim
@@ -47,7 +59,7 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         schedule = dict(
             num_train_timesteps=params.train_timesteps,
             beta_schedule=BETA_SCHEDULE,
-            prediction_type="epsilon",
+            prediction_type=params.prediction,
             clip_sample=True,
         )
         self.noise_scheduler = DDPMScheduler(**schedule)
@@ -59,18 +71,26 @@ class SkillConditionedDiffusionPolicy(nn.Module):
             "obs_shapes": {k: list(v) for k, v in self.obs_shapes.items()},
             "action_dim": self.action_dim,
             "z_dim": self.z_dim,
+            "tasks": self.tasks,
             "params": self.params.model_dump(mode="json"),
         }
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> SkillConditionedDiffusionPolicy:
         shapes = {k: tuple(v) for k, v in config["obs_shapes"].items()}
-        return cls(shapes, config["action_dim"], config["z_dim"], PolicyParams(**config["params"]))
+        return cls(shapes, config["action_dim"], config["z_dim"], PolicyParams(**config["params"]), config["tasks"])
 
     def fit_normalizers(self, obs: Mapping[str, np.ndarray], action: np.ndarray) -> None:
         """obs / action: the training data, (N, dim) per key (all frames of all episodes)."""
-        self.obs_encoder.fit_normalizers(obs)
+        self.obs_encoder.fit_normalizers(obs, self.params.obs_range_floor)
         self.action_normalizer.fit(action)
+
+    def task_condition(self, task: str | None) -> torch.Tensor:
+        """(1, tasks) one-hot of a sub-task of a task-conditioned policy (zeros for None: all done)."""
+        onehot = torch.zeros(1, len(self.tasks))
+        if task is not None:
+            onehot[0, self.tasks.index(task)] = 1.0
+        return onehot
 
     def condition(self, obs: Mapping[str, torch.Tensor], z: torch.Tensor) -> torch.Tensor:
         """obs: (B, To, ...) per key, z: (B, D) -> (B, To * F + D)."""
@@ -84,7 +104,8 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         z: torch.Tensor,
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
-        """obs (B, To, ...), action (B, pred_horizon, A) unnormalised, z (B, D) -> scalar MSE on the noise."""
+        """obs (B, To, ...), action (B, pred_horizon, A) unnormalised, z (B, D) -> scalar MSE on the
+        noise or on the clean chunk (`prediction`)."""
         cond = self.condition(obs, z)
         clean = self.action_normalizer.normalize(action.float())
         noise = torch.randn(clean.shape, generator=generator, device=clean.device)
@@ -92,7 +113,8 @@ class SkillConditionedDiffusionPolicy(nn.Module):
             0, self.params.train_timesteps, (clean.shape[0],), generator=generator, device=clean.device
         )
         noisy = self.noise_scheduler.add_noise(clean, noise, timesteps)
-        return F.mse_loss(self.model(noisy, timesteps, cond), noise)
+        target = noise if self.params.prediction == "epsilon" else clean
+        return F.mse_loss(self.model(noisy, timesteps, cond), target)
 
     @torch.no_grad()
     def predict_action(
@@ -113,8 +135,8 @@ class SkillConditionedDiffusionPolicy(nn.Module):
             inference_steps or self.params.inference_steps, device=cond.device
         )
         for t in self.inference_scheduler.timesteps:
-            noise = self.model(sample, t, cond)
-            sample = self.inference_scheduler.step(noise, t, sample, generator=generator).prev_sample
+            estimate = self.model(sample, t, cond)
+            sample = self.inference_scheduler.step(estimate, t, sample, generator=generator).prev_sample
         actions = self.action_normalizer.unnormalize(sample)
         start = self.params.obs_horizon - 1
         return actions[:, start : start + self.params.action_horizon]

@@ -27,6 +27,9 @@ IMAGE_KEY = "image"
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 STATE_MLP_HIDDEN = 256
+# Normalised low-dim inputs are clipped to this band: the training data fills [-1, 1], so a value
+# twice as far out is already beyond anything learnt, and a wild sensor reading must not dominate.
+LOWDIM_CLIP = 2.0
 
 
 class ObsEncoder(nn.Module):
@@ -43,7 +46,7 @@ class ObsEncoder(nn.Module):
                 raise ValueError(
                     f"obs '{key}' has shape {tuple(shapes[key])}; low-dim keys must be 1-d per step"
                 )
-        self.normalizers = nn.ModuleDict({k: MinMaxNormalizer(shapes[k][0]) for k in self.lowdim_keys})
+        self.normalizers = nn.ModuleDict({k: MinMaxNormalizer(shapes[k][0], clip=LOWDIM_CLIP) for k in self.lowdim_keys})
         lowdim = sum(shapes[k][0] for k in self.lowdim_keys)
         if kind == "state":
             if IMAGE_KEY in shapes:
@@ -62,10 +65,11 @@ class ObsEncoder(nn.Module):
             self.register_buffer("image_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
             self.register_buffer("image_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
 
-    def fit_normalizers(self, obs: Mapping[str, np.ndarray]) -> None:
-        """obs: arrays (N, dim) (or with more leading axes) of the training data."""
+    def fit_normalizers(self, obs: Mapping[str, np.ndarray], range_floor: float) -> None:
+        """obs: arrays (N, dim) (or with more leading axes) of the training data; range_floor: the
+        smallest range a dimension is divided by (see models/normalizer.py)."""
         for key in self.lowdim_keys:
-            self.normalizers[key].fit(obs[key])
+            self.normalizers[key].fit(obs[key], range_floor)
 
     def forward(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         batch, steps = obs[self.lowdim_keys[0]].shape[:2]

@@ -76,9 +76,13 @@ class SkillEncoder(nn.Module):
         self.offsets = clip_offsets(params)
         self.frame_encoder = FrameEncoder(width, image_size)
         self.summary_token = nn.Parameter(torch.randn(1, 1, width) * 0.02)
-        # Summary token at position 0, a frame at clip offset o at position o + 1: with
-        # 'first_last' the transformer still knows how far apart the two frames are.
-        self.register_buffer("positions", sinusoidal_encoding(np.r_[0, self.offsets + 1], width))
+        # A frame at clip offset o gets position o + 1: with 'first_last' the transformer still
+        # knows how far apart the two frames are. The summary token gets none: a constant added to
+        # it would dominate its output at initialisation, every clip would get nearly the same z,
+        # and training starts in the collapsed state (both losses at chance) it may never leave.
+        positions = sinusoidal_encoding(np.r_[0, self.offsets + 1], width)
+        positions[0] = 0.0
+        self.register_buffer("positions", positions)
         # Pre-norm trains 8 layers without a warm-up; no dropout, the two augmented views are the noise.
         layer = nn.TransformerEncoderLayer(
             width, params.heads, params.ff, dropout=0.0, batch_first=True, norm_first=True

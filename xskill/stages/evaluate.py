@@ -1,15 +1,20 @@
 """evaluate: the robot performs task orders it never practised, prompted by one demonstration.
 
 For every prompt demonstration (a held-out order) and condition, `eval.rollouts` seeded rollouts
-of `eval.max_steps` control steps from the standard initial pose with observation noise:
+of `eval.max_steps` control steps from the standard initial pose with observation noise. The
+conditions follow the policy's `policy.condition`:
 
-- same        the robot's own prompt video, through SAT
-- cross_x<s>  the other embodiment's (sphere / human) prompt video at speed s, through SAT; a
-              faster prompt is the video resampled to 1/s of its frames and re-embedded
-- oracle      control: no SAT, the robot prompt's own z at each step
-- zero        control: no SAT, z = 0 (no skill conditioning)
+- z (XSkill)  same: the robot's own prompt video, through SAT; cross_x<s>: the other embodiment's
+              (sphere / human) prompt video at speed s, through SAT. A faster prompt is the video
+              resampled to 1/s of its frames and re-embedded.
+              tracked: a control without SAT, the robot prompt's own z at the prompt frame
+              nearest the current state (moving forward only, so in step with the rollout).
+- task        task: the policy is given the first prompted sub-task not yet completed (what a
+              perfect skill channel would give; no video, no SAT).
+- none        none: an unconditioned policy (the prompt cannot reach it).
 
-Score: prompted sub-tasks completed in the prompted order (greedy) / number of sub-tasks.
+`xskill ablate policy.condition z task none` puts the three side by side. Score: prompted
+sub-tasks completed in the prompted order (greedy) / number of sub-tasks.
 """
 
 from __future__ import annotations
@@ -29,9 +34,11 @@ from xskill.data.sources import ArrayFrameSource
 from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.eval.metrics import in_order_completed
 from xskill.eval.results import results_table
-from xskill.eval.rollout import ObservationSpec, rollout
+from xskill.eval.rollout import (
+    NoSkill, ObservationSpec, SatSkill, SkillSource, TaskSkill, TrackedPromptSkill, rollout,
+)
 from xskill.io.episode_store import EpisodeStore
-from xskill.stages.inputs import augmented_stores, episodes_by_embodiment, z_at_control_steps
+from xskill.stages.inputs import augmented_stores, episodes_by_embodiment, robot_observations, z_at_control_steps
 from xskill.train.policy import load_policy
 from xskill.train.sat import load_sat
 from xskill.train.skill_discovery import embed_source, load_skill_model
@@ -44,15 +51,27 @@ class RolloutJob:
     prompt_embodiment: str
     prompted: tuple[str, ...]
     seed: int
-    prompt_z: np.ndarray | None  # skill list given to SAT
-    z_schedule: np.ndarray | None  # per-step z when SAT is bypassed
+    prompt_z: np.ndarray | None  # the prompt's skill list (condition z only)
+    prompt_obs: dict | None  # the robot prompt's low-dim observations ('tracked' only)
     record_frames: bool
     models: tuple[Path, Path]  # policy, SAT
     profile: Profile
 
 
-def condition_names(speeds: list[float]) -> list[str]:
-    return ["same"] + [f"cross_x{speed:g}" for speed in speeds] + ["oracle", "zero"]
+def condition_names(profile: Profile) -> list[str]:
+    if profile.policy.condition == "z":
+        return ["same"] + [f"cross_x{speed:g}" for speed in profile.eval.speeds] + ["tracked"]
+    return [profile.policy.condition]
+
+
+def skill_source(policy, sat, job: RolloutJob) -> SkillSource:
+    if job.prompt_obs is not None:
+        return TrackedPromptSkill(policy, job.prompt_obs, job.prompt_z)
+    if job.prompt_z is not None:
+        return SatSkill(sat, job.prompt_z)
+    if policy.params.condition == "task":
+        return TaskSkill(policy, job.prompted)
+    return NoSkill()
 
 
 _MODELS: dict[tuple, tuple] = {}
@@ -74,17 +93,18 @@ def run_rollout(job: RolloutJob) -> dict:
         _ENVS[env_key] = KitchenEnv(render_size=env_key[0], init_noise=env_key[1], obs_noise=env_key[2],
                                     max_steps=profile.eval.max_steps)
     spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
-    completed, record = rollout(_ENVS[env_key], policy, sat if job.prompt_z is not None else None, job.prompt_z,
-                                job.z_schedule, spec, job.seed, profile.eval.max_steps)
+    completed, record = rollout(_ENVS[env_key], policy, skill_source(policy, sat, job), spec, job.seed,
+                                profile.eval.max_steps)
     arrays = {
         "qpos": np.asarray(record.qpos, np.float32),
         "action": np.asarray(record.action, np.float32),
-        "z_pred": np.asarray(record.z_pred, np.float32),
         "sim_state": np.asarray(record.sim_state),
     }
-    reference = job.prompt_z if job.prompt_z is not None else job.z_schedule
-    steps = len(arrays["action"])
-    arrays["z_prompt"] = reference[np.minimum(np.arange(steps) * len(reference) // steps, len(reference) - 1)].astype(np.float32)
+    if job.prompt_z is not None:  # the predicted z beside the prompt's, stretched to the rollout's length
+        steps = len(arrays["action"])
+        reference = job.prompt_z[np.minimum(np.arange(steps) * len(job.prompt_z) // steps, len(job.prompt_z) - 1)]
+        arrays["z_pred"] = np.asarray(record.z_pred, np.float32)
+        arrays["z_prompt"] = reference.astype(np.float32)
     frames = None
     if job.record_frames:
         key = ("render", profile.sim.render_size)
@@ -109,15 +129,20 @@ def prompt_skills(ctx: StageContext) -> list[dict]:
     z_stores = {e: EpisodeStore.open(ctx.upstream("skill-embed") / f"{e}.zarr") for e in stores}
     skill_model = load_skill_model(ctx.upstream("skill-embed") / "model.pt", torch.device("cpu"))
     humans = {r.id: r for r in records["human"] if r.split == "prompt"}
+    robot_store = EpisodeStore.open(ctx.upstream("ingest") / "robot.zarr")
     prompts = []
     for robot in (r for r in records["robot"] if r.split == "prompt"):
         human = humans.get(robot.id)
         if human is None:
             raise StageFailed(f"evaluate: prompt {robot.id} has no video of the other embodiment")
+        entry = {"id": robot.id, "tasks": tuple(robot.tasks)}
+        prompts.append(entry)
+        if profile.policy.condition != "z":  # the prompt reaches the policy as its task order only
+            continue
+        entry["same"] = z_stores["robot"].get_episode(robot.index)["z"]
         source_index = stores["robot"].get_episode(robot.index, ["source_index"])["source_index"]
-        robot_z = z_stores["robot"].get_episode(robot.index)["z"]
-        entry = {"id": robot.id, "tasks": tuple(robot.tasks), "same": robot_z,
-                 "oracle": z_at_control_steps(robot_z, source_index, robot.length)}
+        entry["tracked"] = z_at_control_steps(entry["same"], source_index, robot.length)
+        entry["tracked_obs"] = robot_observations(robot_store.get_episode(robot.index, ["qpos", "sim_state"]), "state", None)
         for speed in profile.eval.speeds:
             if speed == 1.0:
                 z = z_stores["human"].get_episode(human.index)["z"]
@@ -126,7 +151,6 @@ def prompt_skills(ctx: StageContext) -> list[dict]:
                 source = ArrayFrameSource([frames[speed_up(len(frames), speed)]])
                 z = embed_source(skill_model, source, profile.skill, profile.augment, torch.device("cpu"))[0]
             entry[f"cross_x{speed:g}"] = z
-        prompts.append(entry)
     if not prompts:
         raise StageFailed("evaluate: no prompt demonstrations (split 'prompt') in the episodes table")
     return prompts
@@ -137,18 +161,13 @@ def plan_jobs(ctx: StageContext, prompts: list[dict]) -> list[RolloutJob]:
     models = (ctx.upstream("policy-train") / "policy.pt", ctx.upstream("sat-train") / "sat.pt")
     jobs = []
     for prompt in prompts:
-        for condition in condition_names(profile.eval.speeds):
+        for condition in condition_names(profile):
             for r in range(profile.eval.rollouts):
-                sat_input = prompt[condition] if condition not in ("oracle", "zero") else None
-                schedule = None
-                if condition == "oracle":
-                    schedule = prompt["oracle"]
-                elif condition == "zero":
-                    schedule = np.zeros_like(prompt["oracle"][:1])
                 jobs.append(RolloutJob(
                     condition=condition, prompt_id=prompt["id"],
                     prompt_embodiment="human" if condition.startswith("cross") else "robot",
-                    prompted=prompt["tasks"], seed=profile.eval.seed + r, prompt_z=sat_input, z_schedule=schedule,
+                    prompted=prompt["tasks"], seed=profile.eval.seed + r, prompt_z=prompt.get(condition),
+                    prompt_obs=prompt.get(f"{condition}_obs"),
                     record_frames=r < profile.eval.record_frames, models=models, profile=profile,
                 ))
     return jobs
@@ -179,7 +198,7 @@ def run(ctx: StageContext) -> dict:
     if frames_store is not None:
         frames_store.close()
     pq.write_table(pa.Table.from_pylist(rows), ctx.out / "rollouts.parquet")
-    summary = summarise(rows, condition_names(profile.eval.speeds))
+    summary = summarise(rows, condition_names(profile))
     (ctx.out / "results.json").write_text(json.dumps(summary, indent=1))
     table = results_table(summary, profile)
     (ctx.out / "results.md").write_text(table)

@@ -1,25 +1,82 @@
-"""policy-train: the skill-conditioned diffusion policy pi(a | s, z), trained on the robot episodes
-with their own ground-truth z (teacher forcing). EMA weights and the normalisers are saved inside
-the checkpoint."""
+"""policy-train: the diffusion policy pi(a | s, c), trained on the robot episodes with their own
+ground-truth condition c (teacher forcing): the episode's z (`policy.condition: z`), a one-hot of
+the sub-task being done (`task`) or nothing (`none`). EMA weights and the normalisers are saved
+inside the checkpoint. With `policy.eval_every`, closed-loop rollouts of the held-out prompt
+order during training go into the curves."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
-from xskill.stages.inputs import robot_episodes
+from xskill.eval.rollout import NoSkill, ObservationSpec, TaskSkill, TrackedPromptSkill, rollout_scores
+from xskill.io.tables import EpisodeRecord, subtask_labels
+from xskill.stages.inputs import robot_episodes, task_vocabulary
 from xskill.train.checkpoint import pick_device
-from xskill.train.policy import save_policy, train_policy
+from xskill.train.policy import Check, save_policy, train_policy
+
+
+def with_condition(records: list[EpisodeRecord], episodes: list[dict], condition: str) -> tuple[list[dict], list[str]]:
+    """The episodes with "z" replaced by the policy's condition, and the task vocabulary (`task`)."""
+    if condition == "z":
+        return episodes, []
+    if condition == "none":
+        return [ep | {"z": np.zeros((len(ep["z"]), 0), np.float32)} for ep in episodes], []
+    tasks = task_vocabulary(records)
+    if not tasks:
+        raise StageFailed("policy-train: policy.condition is 'task' but no robot episode has sub-task labels")
+    eye = np.eye(len(tasks) + 1, len(tasks), dtype=np.float32)  # the last row: no sub-task left (zeros)
+    out = []
+    for record, ep in zip(records, episodes, strict=True):
+        labels = subtask_labels(record, len(ep["z"]))
+        index = np.array([tasks.index(name) if name in tasks else len(tasks) for name in labels])
+        out.append(ep | {"z": eye[index]})
+    return out, tasks
+
+
+def closed_loop_check(ctx: StageContext) -> Check:
+    """Rollouts of the first held-out prompt order with the policy's own skill source (the robot
+    prompt's tracked z for a z-conditioned policy: SAT is trained beside, not before, this stage)."""
+    from xskill.sim.kitchen import KitchenEnv
+
+    profile = ctx.profile
+    prompt_records, prompt_episodes = robot_episodes(ctx, profile.policy.obs, split="prompt")
+    if not prompt_records:
+        raise StageFailed("policy-train: policy.eval_every needs a prompt demonstration (split 'prompt')")
+    prompt, prompt_episode = prompt_records[0], prompt_episodes[0]
+    env = KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
+                     max_steps=profile.eval.max_steps)
+    spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
+    seeds = [profile.eval.seed + r for r in range(profile.policy.eval_rollouts)]
+
+    def check(policy) -> dict[str, float]:
+        if profile.policy.condition == "task":
+            skill = TaskSkill(policy, prompt.tasks)
+        elif profile.policy.condition == "none":
+            skill = NoSkill()
+        else:
+            skill = TrackedPromptSkill(policy, prompt_episode["obs"], prompt_episode["z"])
+        return rollout_scores(env, policy, skill, spec, seeds, profile.eval.max_steps, prompt.tasks)
+
+    return check
 
 
 def run(ctx: StageContext) -> dict:
     profile = ctx.profile
-    _, episodes = robot_episodes(ctx, profile.policy.obs)
+    records, episodes = robot_episodes(ctx, profile.policy.obs)
     if not episodes:
         raise StageFailed("policy-train: no robot training episodes")
+    episodes, tasks = with_condition(records, episodes, profile.policy.condition)
+    check = closed_loop_check(ctx) if profile.policy.eval_every else None
     with progress_bar() as bar:
         policy, curves = train_policy(episodes, profile.policy, ctx.work, pick_device(profile.engine.device), profile.seed,
-                                      training_progress(bar, "policy-train"))
+                                      training_progress(bar, "policy-train"), tasks=tasks, check=check)
     save_policy(ctx.out / "policy.pt", policy)
     curves.write(ctx.out / "curves.parquet")
     last = curves.rows[-1]
-    return {"steps": int(last["step"]), "final_loss": round(float(last["loss"]), 5)}
+    summary = {"steps": int(last["step"]), "final_loss": round(float(last["loss"]), 5)}
+    checks = [row for row in curves.rows if "closed_loop_score" in row]
+    if checks:
+        summary["closed_loop_score"] = round(float(checks[-1]["closed_loop_score"]), 3)
+    return summary

@@ -17,7 +17,7 @@ import pyarrow.parquet as pq
 import torch
 
 from xskill.engine.pipeline import StageContext
-from xskill.eval.alignment import alignment_metrics
+from xskill.eval.alignment import alignment_metrics, skipped_label_metrics
 from xskill.io.episode_store import EpisodeStore
 from xskill.stages.inputs import (
     EMBODIMENTS,
@@ -58,7 +58,7 @@ def gather(ctx: StageContext, folder: str, model, temperature: float) -> dict[st
 
 def run(ctx: StageContext) -> dict:
     profile = ctx.profile
-    results = {}
+    results: dict = {}
     for space, folder in SPACES.items():
         model = load_skill_model(ctx.upstream("skill-embed") / "model.pt", torch.device("cpu"))
         if space == "untrained":
@@ -67,15 +67,21 @@ def run(ctx: StageContext) -> dict:
             model.prototypes.normalise_()
         frames = gather(ctx, folder, model, profile.skill.temperature)
         if space == "trained":
-            write_assignments(ctx, frames)
+            usage = write_assignments(ctx, frames)
+            skipped = skipped_label_metrics(frames["label"], frames["embodiment"])
         results[space] = measure(frames, profile.skill.retrieval_queries, profile.seed)
+    results["skipped"] = skipped
     (ctx.out / "metrics.json").write_text(json.dumps(results, indent=1))
-    (ctx.out / "summary.md").write_text(summary(results))
+    (ctx.out / "summary.md").write_text(summary(results, usage))
+    for key, reason in skipped.items():
+        ctx.console.print(f"prototype-cluster: skipped {key}: {reason}")
     trained = results["trained"]
-    return {k.replace("/", "_"): round(trained[k], 4) for k in HEADLINE if k in trained}
+    out = {k.replace("/", "_"): round(trained[k], 4) for k in HEADLINE if k in trained}
+    return out | {f"prototypes_used_{e}": sum(1 for n in usage[e] if n) for e in EMBODIMENTS}
 
 
-def write_assignments(ctx: StageContext, frames: dict[str, np.ndarray]) -> None:
+def write_assignments(ctx: StageContext, frames: dict[str, np.ndarray]) -> dict[str, list[int]]:
+    """The per-frame table and the prototype usage per embodiment (returned too)."""
     table = pa.table({
         "embodiment": frames["embodiment"], "episode_id": frames["episode_id"], "frame": frames["frame"],
         "split": frames["split"], "prototype": frames["prototype"],
@@ -85,13 +91,12 @@ def write_assignments(ctx: StageContext, frames: dict[str, np.ndarray]) -> None:
     k = frames["prob"].shape[1]
     usage = {e: np.bincount(frames["prototype"][frames["embodiment"] == e], minlength=k).tolist() for e in EMBODIMENTS}
     (ctx.out / "usage.json").write_text(json.dumps(usage))
+    return usage
 
 
 def measure(frames: dict[str, np.ndarray], max_queries: int, seed: int) -> dict[str, float]:
     """Alignment metrics on the frames with a known sub-task; retrieval on a seeded sample of
     human frames (the nearest-neighbour search is quadratic)."""
-    if not (frames["label"] >= 0).any():
-        return {}
     keep = np.ones(len(frames["label"]), bool)
     human = np.flatnonzero(frames["embodiment"] == "human")
     if len(human) > max_queries:
@@ -107,11 +112,15 @@ def _name(key: str, vocabulary: np.ndarray) -> str:
     return f"{head}/{vocabulary[int(tail)]}" if tail.lstrip("-").isdigit() else key
 
 
-def summary(results: dict[str, dict[str, float]]) -> str:
-    lines = ["# Skill space", "", "Frames with a known sub-task; both splits, both embodiments.", "",
+def summary(results: dict[str, dict], usage: dict[str, list[int]]) -> str:
+    lines = ["# Skill space", "", "Prototype usage: " + ", ".join(
+        f"{e} {sum(1 for n in counts if n)} of {len(counts)}" for e, counts in usage.items()) + ".", "",
+             "Frames with a known sub-task; both splits, both embodiments.", "",
              "| metric | trained | untrained encoder |", "|---|---|---|"]
     keys = [k for k in results["trained"] if not k.startswith("distribution_similarity/")]
     keys += sorted(k for k in results["trained"] if k.startswith("distribution_similarity/"))
     for key in keys:
         lines.append(f"| {key} | {results['trained'][key]:.3f} | {results['untrained'].get(key, float('nan')):.3f} |")
+    if results["skipped"]:
+        lines += ["", "Skipped label metrics:", ""] + [f"- {k}: {why}" for k, why in results["skipped"].items()]
     return "\n".join(lines) + "\n"

@@ -10,15 +10,63 @@ from __future__ import annotations
 
 import shutil
 
+import numpy as np
 import torch
 
 from xskill.data.sources import SubsetSource
 from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
+from xskill.eval.alignment import alignment_metrics
 from xskill.io.episode_store import EpisodeStore, ImageSource
-from xskill.stages.inputs import EMBODIMENTS, augmented_stores, episodes_by_embodiment
+from xskill.stages.inputs import (
+    EMBODIMENTS,
+    augmented_stores,
+    episodes_by_embodiment,
+    task_vocabulary,
+    training_frame_labels,
+)
 from xskill.train.checkpoint import pick_device
-from xskill.train.skill_discovery import SkillModel, embed_source, train_skill_model
+from xskill.train.skill_discovery import SkillCheck, SkillModel, embed_source, embed_starts, train_skill_model
+
+# The alignment metrics drawn as curves during training (all of them go into the curves file).
+CHECK_METRICS = ("nmi", "distribution_similarity", "retrieval/human_to_robot", "retrieval/robot_to_human",
+                 "retrieval_chance/human_to_robot", "shared_prototypes")
+
+
+def alignment_check(ctx: StageContext, device: torch.device) -> SkillCheck | None:
+    """Alignment metrics on a fixed set of labelled frames (every `eval_stride`-th frame of the first
+    `eval_episodes` labelled training episodes of each embodiment); None when an embodiment has no
+    labelled episode (real, unlabelled videos)."""
+    profile = ctx.profile
+    records = episodes_by_embodiment(ctx)
+    vocabulary = task_vocabulary([r for rs in records.values() for r in rs])
+    stores = augmented_stores(ctx)
+    chosen = {}
+    for embodiment in EMBODIMENTS:
+        labelled = [r for r in records[embodiment] if r.split == "train" and r.tasks][: profile.skill.eval_episodes]
+        if not labelled:
+            return None
+        chosen[embodiment] = []
+        for record in labelled:
+            source_index = stores[embodiment].get_episode(record.index, ["source_index"])["source_index"]
+            starts = np.arange(0, len(source_index), profile.skill.eval_stride)
+            chosen[embodiment].append((record.index, starts, training_frame_labels(record, source_index, vocabulary)[starts]))
+    sources = {e: ImageSource(stores[e]) for e in EMBODIMENTS}
+
+    def check(model: SkillModel) -> dict[str, float]:
+        z, labels, names = [], [], []
+        for embodiment, episodes in chosen.items():
+            for index, starts, episode_labels in episodes:
+                z.append(embed_starts(model, sources[embodiment], index, starts, profile.skill, profile.augment, device))
+                labels.append(episode_labels)
+                names.append(np.full(len(starts), embodiment))
+        z_all = np.concatenate(z)
+        with torch.no_grad():
+            scores = model.prototypes(torch.as_tensor(z_all, device=device))
+        metrics = alignment_metrics(scores.argmax(1).cpu().numpy(), z_all, np.concatenate(labels), np.concatenate(names))
+        return {k: v for k, v in metrics.items() if k in CHECK_METRICS}
+
+    return check
 
 
 def write_embeddings(path, store: EpisodeStore, z: list) -> None:
@@ -41,8 +89,9 @@ def run(ctx: StageContext) -> dict:
         train[embodiment] = SubsetSource(ImageSource(stores[embodiment]), chosen)
 
     with progress_bar() as bar:
+        check = alignment_check(ctx, device) if profile.skill.eval_every else None
         model, curves = train_skill_model(train, profile.skill, profile.augment, ctx.work, device, profile.seed,
-                                          training_progress(bar, "skill-embed training"))
+                                          training_progress(bar, "skill-embed training"), check)
     curves.write(ctx.out / "curves.parquet")
     shutil.copy(ctx.work / "checkpoint.pt", ctx.out / "model.pt")
 

@@ -1,4 +1,5 @@
-"""Training loop of the skill-conditioned diffusion policy (teacher forcing: ground-truth z_t).
+"""Training loop of the skill-conditioned diffusion policy (teacher forcing: ground-truth z_t, or
+the ground-truth sub-task for `condition: task`).
 
 One loop, every hyperparameter from the profile's `policy` section: AdamW, cosine learning rate
 with warm-up, EMA of the weights (power schedule, as diffusion_policy), a checkpoint every
@@ -8,13 +9,18 @@ is derived from (seed, epoch), so an interrupted run ends where an uninterrupted
 makes resume exact mid-epoch, so epoch ends need no save of their own (with a small data set an
 epoch is a step or two, and a save per epoch would cost more than the training). The policy
 returned is the EMA copy, the one to evaluate.
+
+Low-dim observations get N(0, obs_noise) in training, the noise evaluation adds. With
+`eval_every`, the caller's `check(policy)` runs closed-loop rollouts of the EMA policy every
+that many steps; its numbers join the curve, so a run shows when the policy starts to work.
 """
 
 from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -23,12 +29,14 @@ from diffusers.optimization import get_cosine_schedule_with_warmup
 from diffusers.training_utils import EMAModel
 
 from xskill.config import PolicyParams
-from xskill.data.windows import Episode, PolicyWindows, shuffled_batches, to_torch
+from xskill.data.windows import Episode, PolicyWindows, add_observation_noise, shuffled_batches, to_torch
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
 from xskill.train.checkpoint import load_checkpoint, resume_state, save_checkpoint
 from xskill.train.curves import CurveLog, Progress
 
 CHECKPOINT_NAME = "checkpoint.pt"
+# A closed-loop check of a policy: rollouts -> {metric: value} (e.g. score, full_success).
+Check = Callable[[SkillConditionedDiffusionPolicy], dict[str, float]]
 
 
 def train_policy(
@@ -38,13 +46,17 @@ def train_policy(
     device: torch.device | str,
     seed: int,
     progress: Progress | None = None,
+    *,
+    tasks: Sequence[str] = (),
+    check: Check | None = None,
 ) -> tuple[SkillConditionedDiffusionPolicy, CurveLog]:
+    """episodes: {"obs", "action", "z"} where z is the condition (z, one-hot over `tasks`, or empty)."""
     device = torch.device(device)
     checkpoint_path = Path(workdir) / CHECKPOINT_NAME
     torch.manual_seed(seed)  # weight initialisation
 
     windows = PolicyWindows(episodes, params.obs_horizon, params.pred_horizon)
-    policy = SkillConditionedDiffusionPolicy(windows.obs_shapes, windows.action_dim, windows.z_dim, params)
+    policy = SkillConditionedDiffusionPolicy(windows.obs_shapes, windows.action_dim, windows.z_dim, params, tasks)
     policy.fit_normalizers(windows.obs, windows.action)
     policy.to(device).train()
     ema = EMAModel(policy.parameters(), use_ema_warmup=True, power=params.ema_power)
@@ -67,6 +79,8 @@ def train_policy(
         curve = CurveLog(state["curve"])
         step = state["step"]
     resumed_step = step
+    # Training seconds so far (closed-loop checks excluded), carried over a resume by the curve.
+    train_seconds = float(curve.rows[-1]["train_s"]) if curve.rows else 0.0
 
     def save() -> None:
         save_checkpoint(
@@ -86,8 +100,10 @@ def train_policy(
     for epoch in range(step // steps_per_epoch, params.epochs):
         batches = shuffled_batches(len(windows), params.batch, np.random.default_rng([seed, epoch]))
         for indices in batches[step - epoch * steps_per_epoch :]:  # skips what a resumed run already did
+            started = time.perf_counter()
             batch = to_torch(windows.batch(indices), device)
-            loss = policy.compute_loss(batch["obs"], batch["action"], batch["z"], generator=noise_generator)
+            obs = add_observation_noise(batch["obs"], params.obs_noise, noise_generator)
+            loss = policy.compute_loss(obs, batch["action"], batch["z"], generator=noise_generator)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             lr = optimizer.param_groups[0]["lr"]
@@ -95,17 +111,25 @@ def train_policy(
             lr_schedule.step()
             ema.step(policy.parameters())
             step += 1
-            curve.add(step, epoch=epoch, loss=loss.item(), lr=lr)
+            train_seconds += time.perf_counter() - started
+            metrics = {}
+            if check is not None and params.eval_every and (step % params.eval_every == 0 or step == total_steps):
+                metrics = {f"closed_loop_{k}": v for k, v in check(ema_copy(policy, ema)).items()}
+            curve.add(step, epoch=epoch, loss=loss.item(), lr=lr, train_s=train_seconds, **metrics)
             if progress is not None:
                 progress(step, total_steps, curve.rows[-1])
             if step % params.checkpoint_every == 0:
                 save()
     if step != resumed_step and step % params.checkpoint_every != 0:
         save()  # the finished state, so a rerun returns at once
+    return ema_copy(policy, ema), curve
 
+
+def ema_copy(policy: SkillConditionedDiffusionPolicy, ema: EMAModel) -> SkillConditionedDiffusionPolicy:
+    """The EMA weights in a separate module in eval mode (the training module is left as it is)."""
     ema_policy = copy.deepcopy(policy)
     ema.copy_to(ema_policy.parameters())
-    return ema_policy.eval(), curve
+    return ema_policy.eval()
 
 
 def save_policy(path: Path, policy: SkillConditionedDiffusionPolicy) -> None:

@@ -18,7 +18,7 @@ import torch
 from torch.nn import functional as F
 
 from xskill.config import SatParams
-from xskill.data.windows import Episode, SkillAlignmentSamples, shuffled_batches, to_torch
+from xskill.data.windows import Episode, SkillAlignmentSamples, add_observation_noise, shuffled_batches, to_torch
 from xskill.models.sat import SkillAlignmentTransformer
 from xskill.train.checkpoint import load_checkpoint, resume_state, save_checkpoint
 from xskill.train.curves import CurveLog, Progress
@@ -54,11 +54,12 @@ def train_sat(
     train_ids, held_ids = split_episodes(len(episodes), params.holdout_fraction, seed)
     train_set = SkillAlignmentSamples([episodes[i] for i in train_ids])
     sat = SkillAlignmentTransformer(params.obs, train_set.obs_shapes, train_set.z_dim, params, params.image_feature)
-    sat.obs_encoder.fit_normalizers(train_set.obs)
+    sat.obs_encoder.fit_normalizers(train_set.obs, params.obs_range_floor)
     sat.to(device).train()
     optimizer = torch.optim.Adam(sat.parameters(), lr=params.lr)
     steps_per_epoch = math.ceil(len(train_set) / params.batch)
     total_steps = params.epochs * steps_per_epoch
+    noise_generator = torch.Generator(device).manual_seed(seed)
     curve = CurveLog()
     step = 0
 
@@ -66,6 +67,7 @@ def train_sat(
     if state is not None:
         sat.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
+        noise_generator.set_state(state["noise_generator"])
         curve = CurveLog(state["curve"])
         step = state["step"]
     resumed_step = step
@@ -77,6 +79,7 @@ def train_sat(
                 "config": sat.config(),
                 "model": sat.state_dict(),
                 "optimizer": optimizer.state_dict(),
+                "noise_generator": noise_generator.get_state(),
                 "curve": curve.state(),
                 "step": step,
             },
@@ -88,7 +91,8 @@ def train_sat(
         batches = shuffled_batches(len(train_set), params.batch, epoch_rng)
         for indices in batches[step - epoch * steps_per_epoch :]:  # skips what a resumed run already did
             batch = to_torch(train_set.batch(indices, skill_tokens), device)
-            loss = F.mse_loss(sat(batch["obs"], batch["skill_tokens"]), batch["z"])
+            obs = add_observation_noise(batch["obs"], params.obs_noise, noise_generator)
+            loss = F.mse_loss(sat(obs, batch["skill_tokens"]), batch["z"])
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

@@ -5,6 +5,10 @@ of ONE embodiment, and batches alternate between embodiments: Sinkhorn's equal-p
 constraint then applies within each embodiment, which forces both onto the same prototypes.
 Every sampled clip is augmented twice; loss = swav_coef * swapped prediction + tcn_coef * TCN.
 
+Curves carry the chance level of both losses (a uniform assignment scores ln K; a TCN that cannot
+tell its positive from `tcn_negatives` negatives scores ln(1 + negatives)), and with `eval_every`
+the caller's `check(model)` (alignment metrics on labelled frames) joins them every that many steps.
+
 The run checkpoints to `workdir/checkpoint.pt` and resumes from it, so a killed run continues
 its curve. Batches and clips are drawn from generators seeded by (seed, iteration, step), and the
 torch RNG states are checkpointed, so a resumed run repeats exactly what an uninterrupted one does.
@@ -12,7 +16,9 @@ torch RNG states are checkpointed, so a resumed run repeats exactly what an unin
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +27,7 @@ from torch import nn
 
 from xskill.config import AugmentParams, SkillParams
 from xskill.data.augment import ClipAugmenter, center_crop_normalise
-from xskill.data.clips import iter_episode_clips, sample_clips
+from xskill.data.clips import read_clips, sample_clips
 from xskill.data.sources import FrameSource
 from xskill.models.prototypes import Prototypes, swapped_prediction_loss
 from xskill.models.skill_encoder import SkillEncoder, clip_offsets
@@ -41,6 +47,16 @@ class SkillModel(nn.Module):
     def forward(self, clips: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         z = self.encoder(clips)
         return z, self.prototypes(z)
+
+
+# An alignment check of the skill model during training -> {metric: value}.
+SkillCheck = Callable[["SkillModel"], dict[str, float]]
+
+
+def chance_levels(params: SkillParams) -> dict[str, float]:
+    """What each loss scores when nothing is learnt: swapped prediction with uniform
+    assignments (ln K) and TCN with an anchor that cannot rank its positive (ln(1 + negatives))."""
+    return {"swav_chance": math.log(params.prototypes), "tcn_chance": math.log(1 + params.tcn_negatives)}
 
 
 def batch_schedule(
@@ -68,11 +84,13 @@ def train_skill_model(
     device: torch.device,
     seed: int,
     progress: Progress | None = None,
+    check: SkillCheck | None = None,
 ) -> tuple[SkillModel, CurveLog]:
     """Train (or resume, or just reload when finished) a skill model; `progress(step, total, row)`.
 
-    Curve rows: step, iteration, embodiment, loss, swav, tcn, data_s (sampling + augmentation),
-    step_s (whole step), clips_per_s.
+    Curve rows: step, iteration, embodiment, loss, swav, tcn, their chance levels, data_s
+    (sampling + augmentation), step_s (whole step), clips_per_s, train_s (training seconds so
+    far), and every `eval_every` steps the check's metrics (`align_<metric>`).
     """
     checkpoint_path = Path(workdir) / "checkpoint.pt"
     video_counts = {name: len(source.lengths) for name, source in sources.items()}
@@ -94,6 +112,7 @@ def train_skill_model(
     total_steps = params.iterations * steps_per_iteration
     curves = CurveLog()
     step = 0
+    chance = chance_levels(params)
 
     state = resume_state(checkpoint_path, run_identity, key="run")
     if state is not None:
@@ -105,6 +124,9 @@ def train_skill_model(
         tcn_generator.set_state(state["tcn_rng"])
         curves = CurveLog(state["curves"])
         step = state["step"]
+    train_seconds = float(curves.rows[-1]["train_s"]) if curves.rows else 0.0
+    if check is not None and params.eval_every and step == 0:
+        curves.add(0, iteration=0, **{f"align_{k}": v for k, v in check(model).items()})  # the untrained start
 
     def save(iteration: int) -> None:
         state = {
@@ -157,6 +179,8 @@ def train_skill_model(
 
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            for group in optimizer.param_groups:  # a function of the step alone, so resume needs no state
+                group["lr"] = params.lr * min(1.0, (step + 1) / params.warmup_steps) if params.warmup_steps else params.lr
             if frozen:
                 model.prototypes.weight.grad = None  # Adam skips a parameter without a gradient
             optimizer.step()
@@ -165,6 +189,11 @@ def train_skill_model(
             step += 1
 
             step_seconds = time.perf_counter() - started
+            train_seconds += step_seconds
+            aligned = {}
+            if check is not None and params.eval_every and (step % params.eval_every == 0 or step == total_steps):
+                aligned = {f"align_{k}": v for k, v in check(model).items()}
+                model.train()
             curves.add(
                 step,
                 iteration=iteration,
@@ -172,9 +201,12 @@ def train_skill_model(
                 loss=loss.item(),
                 swav=swav.item(),
                 tcn=tcn.item(),
+                **chance,
                 data_s=data_seconds,
                 step_s=step_seconds,
                 clips_per_s=len(clips) / step_seconds,
+                train_s=train_seconds,
+                **aligned,
             )
             if step % params.checkpoint_every == 0 or step % steps_per_iteration == 0:
                 save(iteration)
@@ -192,22 +224,36 @@ def load_skill_model(checkpoint_path: Path, device: torch.device) -> SkillModel:
 
 
 @torch.no_grad()
+def embed_starts(
+    model: SkillModel,
+    source: FrameSource,
+    episode: int,
+    starts: np.ndarray,
+    params: SkillParams,
+    augment: AugmentParams,
+    device: torch.device,
+) -> np.ndarray:
+    """z (float32, (len(starts), width)) of the clips of one episode starting at `starts`, centre
+    crop, `embed_batch` clips per forward pass."""
+    was_training = model.training
+    model.eval()
+    offsets = clip_offsets(params)
+    parts = []
+    for first in range(0, len(starts), params.embed_batch):
+        clips = torch.from_numpy(read_clips(source, episode, starts[first : first + params.embed_batch], offsets))
+        parts.append(model.encoder(center_crop_normalise(clips.to(device), augment.crop)).float().cpu().numpy())
+    model.train(was_training)
+    return np.concatenate(parts) if parts else np.zeros((0, params.width), np.float32)
+
+
 def embed_source(
     model: SkillModel, source: FrameSource, params: SkillParams, augment: AugmentParams, device: torch.device
 ) -> list[np.ndarray]:
     """z_t (float32, (T, width)) for every frame t of every episode: the clip starting at t, centre crop."""
-    was_training = model.training
-    model.eval()
-    offsets = clip_offsets(params)
-    embeddings = []
-    for episode in range(len(source.lengths)):
-        parts = [
-            model.encoder(center_crop_normalise(clips.to(device), augment.crop)).float().cpu().numpy()
-            for _, clips in iter_episode_clips(source, episode, offsets, params.embed_batch)
-        ]
-        embeddings.append(np.concatenate(parts))
-    model.train(was_training)
-    return embeddings
+    return [
+        embed_starts(model, source, episode, np.arange(length), params, augment, device)
+        for episode, length in enumerate(source.lengths)
+    ]
 
 
 @torch.no_grad()

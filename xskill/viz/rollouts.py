@@ -46,13 +46,15 @@ def log_rollout(rec: rr.RecordingStream, outputs: RunOutputs, space: SkillSpace 
         send_video(rec, f"{base}/camera", frames)
     for key in ("qpos", "action"):
         send_series(rec, f"{base}/{key}", data[key], [f"{key}[{i}]" for i in range(data[key].shape[1])])
-    similarity = (unit(data["z_pred"]) * unit(data["z_prompt"])).sum(-1)
-    send_series(rec, f"{base}/skill_similarity", similarity, ["cos(predicted z, prompt z)"])
-    log_events(rec, f"{base}/events", row, len(similarity))
+    has_z = "z_pred" in data  # rollouts of a task- or un-conditioned policy have no z
+    if has_z:
+        similarity = (unit(data["z_pred"]) * unit(data["z_prompt"])).sum(-1)
+        send_series(rec, f"{base}/skill_similarity", similarity, ["cos(predicted z, prompt z)"])
+    log_events(rec, f"{base}/events", row, len(data["action"]))
     prompt = outputs.record(row["prompt_embodiment"], row["prompt_id"])
     if prompt is not None:
         send_video(rec, f"{base}/prompt", outputs.store("ingest", prompt.embodiment).get_episode(prompt.index, ["image"])["image"])
-    if space is not None:
+    if space is not None and has_z:
         log_trajectory(rec, trajectory_entity(row["rollout_id"], "predicted"), space.projection(data["z_pred"]), PREDICTED_COLOR,
                        f"{row['rollout_id']} predicted z")
         log_trajectory(rec, trajectory_entity(row["rollout_id"], "prompt"), space.projection(data["z_prompt"]), PROMPT_COLOR,

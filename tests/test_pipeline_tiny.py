@@ -4,6 +4,7 @@
 import json
 import time
 
+import pyarrow.parquet as pq
 from typer.testing import CliRunner
 
 from xskill.cli import app
@@ -40,6 +41,19 @@ def test_tiny_profile_end_to_end(tmp_path):
     assert all(0.0 <= c["score"] <= 1.0 for c in results.values())
     table_md = (run / "evaluate" / "results.md").read_text()
     assert "| XSkill, paper (K = 128) | 95.8 | 89.4 | 70.2 |" in table_md and "xskill, this run" in table_md
+    # the skill-embed and policy-train curves carry their checks: alignment and closed-loop rollouts
+    skill_curves = pq.read_table(run / "skill-embed" / "curves.parquet").to_pylist()
+    assert any(r.get("align_retrieval/human_to_robot") is not None for r in skill_curves)
+    assert all(r["swav_chance"] > 4.8 for r in skill_curves if r.get("swav") is not None)
+    policy_curves = pq.read_table(run / "policy-train" / "curves.parquet").to_pylist()
+    assert 0.0 <= policy_curves[-1]["closed_loop_score"] <= 1.0
+
+    report = runner.invoke(app, ["report", "--run", "tiny", "--runs-dir", str(tmp_path), "--out", str(tmp_path / "report")])
+    assert report.exit_code == 0, report.output
+    summary = json.loads((tmp_path / "report" / "summary.json").read_text())
+    assert summary["results"] == results and set(summary["stage_seconds"]) == set(load_stages())
+    assert summary["skill_space"]["trained"]["nmi"] == metrics["trained"]["nmi"]
+    assert "| XSkill, paper (K = 128) | 95.8 | 89.4 | 70.2 |" in (tmp_path / "report" / "summary.md").read_text()
 
     viz = runner.invoke(app, ["viz", "--run", "tiny", "--runs-dir", str(tmp_path)], catch_exceptions=False)
     assert viz.exit_code == 0, viz.output  # every view, on real stage outputs

@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from xskill.config import DEFAULT_PROFILE, ProfileError, load_profile
+from xskill.config import DEFAULT_PROFILE, ProfileError, load_profile, valid_keys
 from xskill.engine.pipeline import Pipeline, StageFailed
 from xskill.engine.runs import (
     PROFILE_FILE,
@@ -147,6 +147,32 @@ def runs_command(runs_dir: RunsDirOpt = None):
     Console().print(table)
 
 
+@app.command("report")
+@guarded
+def report_command(
+    run: Annotated[str, typer.Option("--run", "-r", help="run name under runs/, or 'latest'")] = "latest",
+    out: Annotated[Path | None, typer.Option("--out", help="folder for summary.md and summary.json [default: the run folder]")] = None,
+    runs_dir: RunsDirOpt = None,
+):
+    """A run's result in one Markdown and one JSON file: Table 1 beside the paper's, the task / none
+    decomposition and any ablation (from sibling runs <run>-<param>-<value>), the skill space against
+    the untrained encoder, SAT's held-out error, per-stage wall time, the commit and the profile."""
+    from xskill.eval.report import build_report, write_report
+
+    root = runs_dir or default_runs_root()
+    run_dir = resolve_run(root, run, run)
+    if not (run_dir / "xskill.lock.json").is_file():
+        raise RunError(f"{run_dir}: not a run folder (no xskill.lock.json)")
+    siblings = []  # xskill ablate's runs: <run>-<profile key>-<value>
+    for path in list_runs(root):
+        param, _, value = path.name.removeprefix(f"{run_dir.name}-").rpartition("-")
+        if path.name.startswith(f"{run_dir.name}-") and param in valid_keys():
+            siblings.append((param, value, path))
+    json_path, md_path = write_report(build_report(run_dir, siblings), out or run_dir)
+    Console().print(md_path.read_text())
+    console.print(f"[bold]report:[/] {md_path} and {json_path}")
+
+
 @app.command("viz")
 @guarded
 def viz_command(
@@ -226,6 +252,8 @@ def _stage_command(spec: StageSpec):
             if value in (None, False, []):
                 continue
             overrides.append(f"{option.param}={json.dumps([str(Path(v).resolve()) for v in value] if option.kind == 'paths' else value)}")
+            if option.kind == "paths" and spec.name == "ingest":
+                overrides.append("collect.enabled=false")  # your own files: no simulated demonstrations
         wait = kwargs.pop("wait")
         pipeline = open_pipeline(kwargs["profile"], kwargs["run"], overrides, kwargs["verbose"], kwargs["runs_dir"])
         execute(pipeline, wait, only=spec.name, force=kwargs["force"])
@@ -249,6 +277,9 @@ def _stage_command(spec: StageSpec):
     command.__signature__ = inspect.Signature(params)
     command.__name__ = spec.name.replace("-", "_")
     command.__doc__ = f"{spec.help}\n\nRuns only this stage (upstream outputs must exist)."
+    if spec.name == "ingest":
+        command.__doc__ += (" Given --teleop or --videos, ingest reads those files only: the simulated"
+                            " collect is switched off (collect.enabled=false), so it works under any profile.")
     return guarded(command)
 
 

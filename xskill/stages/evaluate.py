@@ -35,10 +35,21 @@ from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.eval.metrics import in_order_completed
 from xskill.eval.results import results_table
 from xskill.eval.rollout import (
-    NoSkill, ObservationSpec, SatSkill, SkillSource, TaskSkill, TrackedPromptSkill, rollout,
+    NoSkill,
+    ObservationSpec,
+    SatSkill,
+    SkillSource,
+    TaskSkill,
+    TrackedPromptSkill,
+    rollout,
 )
 from xskill.io.episode_store import EpisodeStore
-from xskill.stages.inputs import augmented_stores, episodes_by_embodiment, robot_observations, z_at_control_steps
+from xskill.stages.inputs import (
+    augmented_stores,
+    episodes_by_embodiment,
+    robot_observations,
+    z_at_control_steps,
+)
 from xskill.train.policy import load_policy
 from xskill.train.sat import load_sat
 from xskill.train.skill_discovery import embed_source, load_skill_model

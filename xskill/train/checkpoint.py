@@ -40,16 +40,64 @@ def pick_device(requested: str = "auto") -> torch.device:
     return torch.device(requested)
 
 
-def resume_state(path: Path, identity: dict[str, Any], key: str = "config") -> dict[str, Any] | None:
-    """The checkpoint to resume from, or None to start fresh. A checkpoint written for other
-    settings or data is refused rather than silently mixed in."""
-    path = Path(path)
-    if not path.exists():
-        return None
-    state = load_checkpoint(path)
-    if state.get(key) != identity:
-        raise ValueError(
-            f"{path} belongs to a different run (written with other settings or data shapes); "
-            "remove it (or use a fresh workdir) to train from scratch"
-        )
-    return state
+class GeneratorState:
+    """A torch.Generator seen through the state_dict interface the other parts have."""
+
+    def __init__(self, generator: torch.Generator):
+        self.generator = generator
+
+    def state_dict(self) -> torch.Tensor:
+        return self.generator.get_state()
+
+    def load_state_dict(self, state: torch.Tensor) -> None:
+        self.generator.set_state(state)
+
+
+class GlobalRngState:
+    """torch's global RNG (and CUDA's on a GPU run): what draws without an explicit generator use."""
+
+    def __init__(self, device: torch.device):
+        self.device = device
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        state = {"cpu": torch.get_rng_state()}
+        if self.device.type == "cuda":
+            state["cuda"] = torch.cuda.get_rng_state(self.device)
+        return state
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        torch.set_rng_state(state["cpu"])
+        if "cuda" in state:
+            torch.cuda.set_rng_state(state["cuda"], self.device)
+
+
+class TrainingCheckpoint:
+    """Everything a training loop restores to resume exactly where it stopped, in one file.
+
+    `parts` are named objects with state_dict() / load_state_dict() (modules, optimizers, schedules,
+    EMA, `GeneratorState`, `GlobalRngState`); the step and the curve rows travel beside them.
+    `identity` is plain data naming the settings and data shapes: a checkpoint written for others
+    is refused rather than silently mixed in. The saved file also loads as a model: its "config"
+    is the identity and its "model" the part of that name.
+    """
+
+    def __init__(self, path: Path, identity: dict[str, Any], parts: dict[str, Any]):
+        self.path, self.identity, self.parts = Path(path), identity, parts
+
+    def resume(self) -> tuple[int, list[dict]]:
+        """(step, curve rows) to continue from: (0, []) without a checkpoint."""
+        if not self.path.exists():
+            return 0, []
+        state = load_checkpoint(self.path)
+        if state.get("config") != self.identity:
+            raise ValueError(
+                f"{self.path} belongs to a different run (written with other settings or data shapes); "
+                "remove it (or use a fresh workdir) to train from scratch"
+            )
+        for name, part in self.parts.items():
+            part.load_state_dict(state[name])
+        return state["step"], state["curve"]
+
+    def save(self, step: int, curve_rows: list[dict]) -> None:
+        state = {name: part.state_dict() for name, part in self.parts.items()}
+        save_checkpoint(self.path, state | {"config": self.identity, "step": step, "curve": list(curve_rows)})

@@ -31,7 +31,7 @@ from diffusers.training_utils import EMAModel
 from xskill.config import PolicyParams
 from xskill.data.windows import Episode, PolicyWindows, add_observation_noise, shuffled_batches, to_torch
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
-from xskill.train.checkpoint import load_checkpoint, resume_state, save_checkpoint
+from xskill.train.checkpoint import GeneratorState, TrainingCheckpoint, load_checkpoint, save_checkpoint
 from xskill.train.curves import CurveLog, Progress
 
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -65,37 +65,19 @@ def train_policy(
     total_steps = params.epochs * steps_per_epoch
     lr_schedule = get_cosine_schedule_with_warmup(optimizer, params.warmup_steps, total_steps)
     noise_generator = torch.Generator(device).manual_seed(seed)
-    curve = CurveLog()
-    step = 0
-
-    state = resume_state(checkpoint_path, policy.config())
-    if state is not None:
-        policy.load_state_dict(state["model"])
-        ema.load_state_dict(state["ema"])
-        ema.to(device)
-        optimizer.load_state_dict(state["optimizer"])
-        lr_schedule.load_state_dict(state["lr_schedule"])
-        noise_generator.set_state(state["noise_generator"])
-        curve = CurveLog(state["curve"])
-        step = state["step"]
+    checkpoint = TrainingCheckpoint(checkpoint_path, policy.config(), {
+        "model": policy, "ema": ema, "optimizer": optimizer, "lr_schedule": lr_schedule,
+        "noise_generator": GeneratorState(noise_generator),
+    })
+    step, rows = checkpoint.resume()
+    ema.to(device)
+    curve = CurveLog(rows)
     resumed_step = step
     # Training seconds so far (closed-loop checks excluded), carried over a resume by the curve.
     train_seconds = float(curve.rows[-1]["train_s"]) if curve.rows else 0.0
 
     def save() -> None:
-        save_checkpoint(
-            checkpoint_path,
-            {
-                "config": policy.config(),
-                "model": policy.state_dict(),
-                "ema": ema.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "lr_schedule": lr_schedule.state_dict(),
-                "noise_generator": noise_generator.get_state(),
-                "curve": curve.state(),
-                "step": step,
-            },
-        )
+        checkpoint.save(step, curve.state())
 
     for epoch in range(step // steps_per_epoch, params.epochs):
         batches = shuffled_batches(len(windows), params.batch, np.random.default_rng([seed, epoch]))

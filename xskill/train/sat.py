@@ -18,9 +18,15 @@ import torch
 from torch.nn import functional as F
 
 from xskill.config import SatParams
-from xskill.data.windows import Episode, SkillAlignmentSamples, add_observation_noise, shuffled_batches, to_torch
+from xskill.data.windows import (
+    Episode,
+    SkillAlignmentSamples,
+    add_observation_noise,
+    shuffled_batches,
+    to_torch,
+)
 from xskill.models.sat import SkillAlignmentTransformer
-from xskill.train.checkpoint import load_checkpoint, resume_state, save_checkpoint
+from xskill.train.checkpoint import GeneratorState, TrainingCheckpoint, load_checkpoint, save_checkpoint
 from xskill.train.curves import CurveLog, Progress
 
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -60,30 +66,15 @@ def train_sat(
     steps_per_epoch = math.ceil(len(train_set) / params.batch)
     total_steps = params.epochs * steps_per_epoch
     noise_generator = torch.Generator(device).manual_seed(seed)
-    curve = CurveLog()
-    step = 0
-
-    state = resume_state(checkpoint_path, sat.config())
-    if state is not None:
-        sat.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        noise_generator.set_state(state["noise_generator"])
-        curve = CurveLog(state["curve"])
-        step = state["step"]
+    checkpoint = TrainingCheckpoint(checkpoint_path, sat.config(), {
+        "model": sat, "optimizer": optimizer, "noise_generator": GeneratorState(noise_generator),
+    })
+    step, rows = checkpoint.resume()
+    curve = CurveLog(rows)
     resumed_step = step
 
     def save() -> None:
-        save_checkpoint(
-            checkpoint_path,
-            {
-                "config": sat.config(),
-                "model": sat.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "noise_generator": noise_generator.get_state(),
-                "curve": curve.state(),
-                "step": step,
-            },
-        )
+        checkpoint.save(step, curve.state())
 
     for epoch in range(step // steps_per_epoch, params.epochs):
         epoch_rng = np.random.default_rng([seed, epoch])

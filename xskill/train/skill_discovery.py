@@ -32,7 +32,7 @@ from xskill.data.sources import FrameSource
 from xskill.models.prototypes import Prototypes, swapped_prediction_loss
 from xskill.models.skill_encoder import SkillEncoder, clip_offsets
 from xskill.models.tcn import tcn_loss
-from xskill.train.checkpoint import load_checkpoint, resume_state, save_checkpoint
+from xskill.train.checkpoint import GeneratorState, GlobalRngState, TrainingCheckpoint, load_checkpoint
 from xskill.train.curves import CurveLog, Progress
 
 
@@ -110,38 +110,16 @@ def train_skill_model(
     # The number of batches does not depend on the shuffle.
     steps_per_iteration = len(batch_schedule(video_counts, params.batch_videos, np.random.default_rng(0)))
     total_steps = params.iterations * steps_per_iteration
-    curves = CurveLog()
-    step = 0
     chance = chance_levels(params)
-
-    state = resume_state(checkpoint_path, run_identity, key="run")
-    if state is not None:
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        torch.set_rng_state(state["torch_rng"])
-        if device.type == "cuda":
-            torch.cuda.set_rng_state(state["cuda_rng"], device)
-        tcn_generator.set_state(state["tcn_rng"])
-        curves = CurveLog(state["curves"])
-        step = state["step"]
+    checkpoint = TrainingCheckpoint(checkpoint_path, run_identity, {
+        "model": model, "optimizer": optimizer, "torch_rng": GlobalRngState(device),
+        "tcn_rng": GeneratorState(tcn_generator),
+    })
+    step, rows = checkpoint.resume()
+    curves = CurveLog(rows)
     train_seconds = float(curves.rows[-1]["train_s"]) if curves.rows else 0.0
     if check is not None and params.eval_every and step == 0:
         curves.add(0, iteration=0, **{f"align_{k}": v for k, v in check(model).items()})  # the untrained start
-
-    def save(iteration: int) -> None:
-        state = {
-            "run": run_identity,
-            "model": model.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "step": step,
-            "iteration": iteration,
-            "torch_rng": torch.get_rng_state(),
-            "tcn_rng": tcn_generator.get_state(),
-            "curves": curves.state(),
-        }
-        if device.type == "cuda":
-            state["cuda_rng"] = torch.cuda.get_rng_state(device)
-        save_checkpoint(checkpoint_path, state)
 
     model.train()
     for iteration in range(step // steps_per_iteration, params.iterations):
@@ -209,7 +187,7 @@ def train_skill_model(
                 **aligned,
             )
             if step % params.checkpoint_every == 0 or step % steps_per_iteration == 0:
-                save(iteration)
+                checkpoint.save(step, curves.state())
             if progress is not None:
                 progress(step, total_steps, curves.rows[-1])
     return model, curves
@@ -218,7 +196,7 @@ def train_skill_model(
 def load_skill_model(checkpoint_path: Path, device: torch.device) -> SkillModel:
     """The trained model from a training checkpoint, in eval mode."""
     state = load_checkpoint(checkpoint_path)
-    model = SkillModel(SkillParams(**state["run"]["params"]), state["run"]["image_size"])
+    model = SkillModel(SkillParams(**state["config"]["params"]), state["config"]["image_size"])
     model.load_state_dict(state["model"])
     return model.to(device).eval()
 

@@ -1,0 +1,147 @@
+"""`xskill report`: one run's result as JSON and Markdown, beside the paper's numbers.
+
+Gathers what the stages wrote: Table 1 (evaluate), the skill-space metrics of the trained and the
+untrained encoder (prototype-cluster), SAT's held-out error (sat-train), the last closed-loop
+check of the policy (policy-train), each stage's wall time from the lock file, the profile and
+the commit. Sibling runs of `xskill ablate policy.condition ...` add the decomposition rows
+(task / none); any other ablation's siblings become one table over their values.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+import yaml
+
+from xskill.config import REPO_ROOT
+from xskill.eval.results import PAPER_TABLE_1
+
+SKILL_METRICS = ("nmi", "distribution_similarity", "retrieval/human_to_robot", "retrieval/robot_to_human",
+                 "retrieval_chance/human_to_robot", "shared_prototypes")
+CONDITION_ROWS = ("same", "cross_x1", "cross_x1.5", "tracked", "task", "none")
+
+
+def _json(path: Path) -> Any:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _commit() -> str:
+    try:
+        out = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, timeout=10)
+        dirty = subprocess.run(["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+        return out.stdout.strip() + ("+uncommitted changes" if dirty else "") if out.returncode == 0 else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _last_check(curves: Path) -> dict[str, float] | None:
+    if not curves.is_file():
+        return None
+    rows = [r for r in pq.read_table(curves).to_pylist() if r.get("closed_loop_score") is not None]
+    if not rows:
+        return None
+    return {"step": rows[-1]["step"], "train_s": rows[-1].get("train_s"), "score": rows[-1]["closed_loop_score"],
+            "full_success": rows[-1]["closed_loop_full_success"]}
+
+
+def run_summary(run_dir: Path) -> dict[str, Any]:
+    """Everything the report says about one run folder."""
+    lock = _json(run_dir / "xskill.lock.json") or {"stages": {}}
+    profile = yaml.safe_load((run_dir / "profile.yaml").read_text()) if (run_dir / "profile.yaml").is_file() else {}
+    skill = _json(run_dir / "prototype-cluster" / "metrics.json") or {}
+    return {
+        "run": run_dir.name,
+        "profile": profile.get("name"),
+        "condition": (profile.get("policy") or {}).get("condition", "z"),
+        "prototypes": (profile.get("skill") or {}).get("prototypes"),
+        "results": _json(run_dir / "evaluate" / "results.json"),
+        "skill_space": {space: {k: skill[space][k] for k in SKILL_METRICS if k in skill.get(space, {})}
+                        for space in ("trained", "untrained") if space in skill},
+        "sat_heldout": _json(run_dir / "sat-train" / "metrics.json"),
+        "policy_last_check": _last_check(run_dir / "policy-train" / "curves.parquet"),
+        "stage_seconds": {name: round(entry["duration_s"], 1) for name, entry in lock["stages"].items()
+                          if "duration_s" in entry and "adopted_from" not in entry},
+        "adopted": {name: Path(entry["adopted_from"]).name for name, entry in lock["stages"].items()
+                    if "adopted_from" in entry},
+    }
+
+
+def build_report(run_dir: Path, siblings: list[tuple[str, str, Path]]) -> dict[str, Any]:
+    """The run and the sibling runs of its ablations, as (param, value, run folder)."""
+    report = run_summary(run_dir) | {"commit": _commit()}
+    report["siblings"] = {}
+    for param, value, sibling in siblings:
+        report["siblings"].setdefault(param, {})[value] = run_summary(sibling)
+    return report
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.1f}"
+
+
+def _conditions_table(rows: list[tuple[str, dict | None]]) -> list[str]:
+    lines = ["| run | condition | score | full-sequence success | rollouts |", "|---|---|---|---|---|"]
+    for name, results in rows:
+        for condition in CONDITION_ROWS:
+            if results and condition in results:
+                r = results[condition]
+                lines.append(f"| {name} | {condition} | {_pct(r['score'])} | {_pct(r['full_success'])} | {r['rollouts']} |")
+    return lines
+
+
+def report_markdown(report: dict[str, Any]) -> str:
+    k = report["prototypes"]
+    paper = PAPER_TABLE_1.get(k, PAPER_TABLE_1[128])
+    lines = [f"# Run {report['run']}", "",
+             f"Profile `{report['profile']}`, policy.condition `{report['condition']}`, K = {k}, commit `{report['commit']}`.", ""]
+    results = report["results"]
+    lines += ["## Table 1", "", "% of prompted sub-tasks completed in the prompted order.", "",
+              "| | Same x1 | Cross x1 | Cross x1.5 |", "|---|---|---|---|",
+              f"| XSkill, paper (K = {k if k in PAPER_TABLE_1 else 128}) | {paper['same']} | {paper['cross_x1']} | {paper['cross_x1.5']} |"]
+    if results and "same" in results:
+        lines.append("| this run | " + " | ".join(_pct(results.get(c, {}).get("score")) for c in ("same", "cross_x1", "cross_x1.5")) + " |")
+    else:
+        lines.append("| this run | not evaluated with skills | | |")
+    decomposition = [(report["run"], results)]
+    decomposition += [(s["run"], s["results"]) for s in report["siblings"].get("policy.condition", {}).values()]
+    lines += ["", "## Every condition (decomposition)", "", *_conditions_table(decomposition)]
+    for param, values in report["siblings"].items():
+        if param == "policy.condition":
+            continue
+        lines += ["", f"## Ablation over {param}", "", "| value | Same x1 | Cross x1 | Cross x1.5 |", "|---|---|---|---|"]
+        for value, sibling in values.items():
+            r = sibling["results"] or {}
+            lines.append(f"| {value} | " + " | ".join(_pct(r.get(c, {}).get("score")) for c in ("same", "cross_x1", "cross_x1.5")) + " |")
+    space = report["skill_space"]
+    if space:
+        lines += ["", "## Skill space", "", "| metric | trained | untrained encoder |", "|---|---|---|"]
+        for metric in SKILL_METRICS:
+            if metric in space.get("trained", {}):
+                lines.append(f"| {metric} | {space['trained'][metric]:.3f} | {space.get('untrained', {}).get(metric, float('nan')):.3f} |")
+    if report["sat_heldout"]:
+        sat = report["sat_heldout"]
+        lines += ["", "## SAT on held-out demonstrations", "",
+                  f"MSE {sat.get('mse', float('nan')):.4f} (predicting the mean: {sat.get('mean_baseline_mse', float('nan')):.4f}), "
+                  f"cosine {sat.get('cosine', float('nan')):.3f}"
+                  + (f", same nearest prototype {sat['prototype_match']:.3f}" if "prototype_match" in sat else "") + "."]
+    if report["policy_last_check"]:
+        check = report["policy_last_check"]
+        lines += ["", f"Policy's last closed-loop check during training (step {check['step']}): score "
+                      f"{_pct(check['score'])}, full success {_pct(check['full_success'])}."]
+    lines += ["", "## Wall time per stage", "", "| stage | seconds |", "|---|---|"]
+    lines += [f"| {name} | {seconds} |" for name, seconds in report["stage_seconds"].items()]
+    lines += [f"| {name} | shared with {other} |" for name, other in report["adopted"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(report: dict[str, Any], out: Path) -> tuple[Path, Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(report, indent=1, default=str))
+    (out / "summary.md").write_text(report_markdown(report))
+    return out / "summary.json", out / "summary.md"

@@ -114,10 +114,10 @@ def main() -> None:
 
     embed_source_frames = random_source(1, 4 * params.embed_batch, augment.size)
     embed_source(
-        model, random_source(1, params.embed_batch, augment.size), params, augment, device
+        model, random_source(1, params.embed_batch, augment.size), params, augment, device, "robot"
     )  # warm-up
     started = time.perf_counter()
-    embed_source(model, embed_source_frames, params, augment, device)
+    embed_source(model, embed_source_frames, params, augment, device, "robot")
     frames = embed_source_frames.lengths[0]
     print(f"embedding: {frames / (time.perf_counter() - started):.0f} frames/s (batch {params.embed_batch})")
 

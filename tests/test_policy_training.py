@@ -5,6 +5,7 @@ import torch
 from xskill.config import PolicyParams
 from xskill.data.windows import PolicyWindows, to_torch
 from xskill.train.checkpoint import load_checkpoint
+from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
 from xskill.train.policy import train_policy
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest
@@ -170,3 +171,24 @@ def test_policy_trains_with_a_task_or_no_condition(tmp_path, condition):
     obs = {k: torch.from_numpy(v[:2])[None] for k, v in ep["obs"].items()}
     condition_vector = policy.task_condition("microwave") if condition == "task" else torch.zeros(1, 0)
     assert policy.predict_action(obs, condition_vector).shape == (1, 4, 3)
+
+
+def test_relative_actions_follow_a_trajectory_and_need_matching_joints(tmp_path):
+    """Absolute joint targets learnt as offsets from the observed joints: the chunk comes back in
+    absolute terms and tracks the demonstration."""
+    t = np.linspace(0.0, 1.0, 31, dtype=np.float32)
+    joints = np.stack([np.sin(2 * np.pi * t), np.cos(2 * np.pi * t), 2 * t], axis=1)
+    ep = {"obs": {"qpos": joints[:-1]}, "action": joints[1:], "z": np.zeros((30, 1), np.float32)}
+    params = PolicyParams(obs="state", relative_actions=True, prediction="sample", down_dims=(32, 64), pred_horizon=8,
+                          action_horizon=4, train_timesteps=20, inference_steps=10, lr=3e-3, warmup_steps=10,
+                          batch=30, epochs=300, checkpoint_every=10_000)
+    policy, _ = train_policy([ep], params, tmp_path, "cpu", seed=0)
+    windows = PolicyWindows([ep], params.obs_horizon, params.pred_horizon)
+    batch = to_torch(windows.batch(np.arange(30)), "cpu")
+    predicted = policy.predict_action(batch["obs"], batch["z"], generator=torch.Generator().manual_seed(0))
+    true_chunks = batch["action"][:, params.obs_horizon - 1 : params.obs_horizon - 1 + params.action_horizon]
+    hold_still = (batch["obs"]["qpos"][:, -1:] - true_chunks).abs().mean()
+    assert (predicted - true_chunks).abs().mean() < 0.25 * hold_still  # hold-still error: ~0.4
+
+    with pytest.raises(ValueError, match="relative_actions needs a 'qpos'"):
+        SkillConditionedDiffusionPolicy({"qpos": (9,)}, 7, 1, params)

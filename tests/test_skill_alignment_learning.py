@@ -80,7 +80,7 @@ def toy_params(**changes) -> SkillParams:
 def alignment(model: SkillModel, sources: dict, labels: dict, params: SkillParams) -> dict[str, float]:
     z, lab, who = [], [], []
     for embodiment, source in sources.items():
-        for episode_z, episode_labels in zip(embed_source(model, source, params, AUGMENT, CPU), labels[embodiment], strict=True):
+        for episode_z, episode_labels in zip(embed_source(model, source, params, AUGMENT, CPU, embodiment), labels[embodiment], strict=True):
             z.append(episode_z)
             lab.append(episode_labels)
             who.append(np.full(len(episode_z), embodiment))

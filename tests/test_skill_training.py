@@ -126,12 +126,12 @@ def test_embedding_every_frame(tmp_path):
     sources = synthetic_sources(videos=2, length=23)
     params = small_params(iterations=1, embed_batch=8)
     model, _ = train_skill_model(sources, params, AUGMENT, tmp_path, CPU, seed=0)
-    z = embed_source(model, sources["robot"], params, AUGMENT, CPU)
+    z = embed_source(model, sources["robot"], params, AUGMENT, CPU, "robot")
     assert [e.shape for e in z] == [(23, 32), (23, 32)] and z[0].dtype == np.float32
     assert model.training  # the caller's mode is restored
 
     again = embed_source(
-        load_skill_model(tmp_path / "checkpoint.pt", CPU), sources["robot"], params, AUGMENT, CPU
+        load_skill_model(tmp_path / "checkpoint.pt", CPU), sources["robot"], params, AUGMENT, CPU, "robot"
     )
     np.testing.assert_allclose(again[0], z[0], atol=1e-5)
 

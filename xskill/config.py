@@ -109,6 +109,9 @@ class SkillParams(Section):
     sinkhorn_iters: int = Field(3, ge=1)
     sinkhorn_eps: float = Field(0.03, gt=0)
     temperature: float = Field(0.1, gt=0)
+    center_per_embodiment: bool = Field(
+        False, description="subtract each embodiment's mean z before scoring (not in the paper; see README)"
+    )
     swav_coef: float = 0.5
     tcn_coef: float = 1.0
     tcn_pos_window: int = Field(4, ge=1)
@@ -161,6 +164,9 @@ class PolicyParams(Section):
     down_dims: tuple[int, ...] = (256, 512, 1024)
     kernel: int = Field(5, ge=1)
     groups: int = Field(8, ge=1)
+    relative_actions: bool = Field(
+        False, description="actions as offsets from the latest observed qpos (same dims): holding still is 0"
+    )
     prediction: Literal["epsilon", "sample"] = Field(
         "epsilon", description="what the denoiser predicts: the noise (Chi et al.) or the clean action chunk"
     )

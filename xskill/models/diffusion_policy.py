@@ -6,7 +6,10 @@ betas) for real-time control. The condition is the features of the last `obs_hor
 observations ++ the skill condition c_t, which `policy.condition` picks: the skill vector z
 (XSkill), a one-hot of the current sub-task over `tasks` (the upper bound a perfect skill channel
 gives), or nothing. The action chunk is aligned as in diffusion_policy: it starts at the oldest
-observed step t-To+1, so the actions to execute now are the slice from index To-1.
+observed step t-To+1, so the actions to execute now are the slice from index To-1. With
+`relative_actions` (absolute joint-position targets, as in the kitchen) the model works on the
+chunk minus the latest observed joint positions: holding still is 0, and the network learns the
+motion rather than re-deriving where the arm is from its FiLM condition.
 
 Normalisers (low-dim obs in the encoder, actions here) are buffers of the module, so a saved
 policy carries them.
@@ -29,6 +32,7 @@ from xskill.models.obs_encoder import make_obs_encoder
 from xskill.models.unet1d import ConditionalUnet1D
 
 BETA_SCHEDULE = "squaredcos_cap_v2"
+RELATIVE_TO = "qpos"  # relative actions are offsets from the latest observed joint positions
 
 
 class SkillConditionedDiffusionPolicy(nn.Module):
@@ -52,6 +56,9 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         self.action_dim = action_dim
         self.z_dim = z_dim
         self.tasks = list(tasks)
+        if params.relative_actions and self.obs_shapes.get(RELATIVE_TO) != (action_dim,):
+            raise ValueError(f"policy.relative_actions needs a '{RELATIVE_TO}' observation with one entry per action "
+                             f"dimension ({action_dim}); got {self.obs_shapes.get(RELATIVE_TO)}")
         self.obs_encoder = make_obs_encoder(params.obs, self.obs_shapes, params.image_feature)
         self.action_normalizer = MinMaxNormalizer(action_dim)
         cond_dim = params.obs_horizon * self.obs_encoder.out_dim + z_dim
@@ -81,9 +88,14 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         return cls(shapes, config["action_dim"], config["z_dim"], PolicyParams(**config["params"]), config["tasks"])
 
     def fit_normalizers(self, obs: Mapping[str, np.ndarray], action: np.ndarray) -> None:
-        """obs / action: the training data, (N, dim) per key (all frames of all episodes)."""
+        """obs: the training data, (N, dim) per key (all frames of all episodes); action: the
+        training chunks as the model sees them (`model_actions` of the windows), any leading axes."""
         self.obs_encoder.fit_normalizers(obs, self.params.obs_range_floor)
         self.action_normalizer.fit(action)
+
+    def model_actions(self, obs: Mapping[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
+        """(B, Tp, A) absolute actions -> what the model predicts (offsets with relative_actions)."""
+        return action - obs[RELATIVE_TO][:, -1:].to(action.dtype) if self.params.relative_actions else action
 
     def task_condition(self, task: str | None) -> torch.Tensor:
         """(1, tasks) one-hot of a sub-task of a task-conditioned policy (zeros for None: all done)."""
@@ -107,7 +119,7 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         """obs (B, To, ...), action (B, pred_horizon, A) unnormalised, z (B, D) -> scalar MSE on the
         noise or on the clean chunk (`prediction`)."""
         cond = self.condition(obs, z)
-        clean = self.action_normalizer.normalize(action.float())
+        clean = self.action_normalizer.normalize(self.model_actions(obs, action.float()))
         noise = torch.randn(clean.shape, generator=generator, device=clean.device)
         timesteps = torch.randint(
             0, self.params.train_timesteps, (clean.shape[0],), generator=generator, device=clean.device
@@ -138,5 +150,7 @@ class SkillConditionedDiffusionPolicy(nn.Module):
             estimate = self.model(sample, t, cond)
             sample = self.inference_scheduler.step(estimate, t, sample, generator=generator).prev_sample
         actions = self.action_normalizer.unnormalize(sample)
+        if self.params.relative_actions:
+            actions = actions + obs[RELATIVE_TO][:, -1:].float()
         start = self.params.obs_horizon - 1
         return actions[:, start : start + self.params.action_horizon]

@@ -160,7 +160,7 @@ def prompt_skills(ctx: StageContext) -> list[dict]:
             else:
                 frames = stores["human"].get_episode(human.index, ["image"])["image"]
                 source = ArrayFrameSource([frames[speed_up(len(frames), speed)]])
-                z = embed_source(skill_model, source, profile.skill, profile.augment, torch.device("cpu"))[0]
+                z = embed_source(skill_model, source, profile.skill, profile.augment, torch.device("cpu"), "human")[0]
             entry[f"cross_x{speed:g}"] = z
     if not prompts:
         raise StageFailed("evaluate: no prompt demonstrations (split 'prompt') in the episodes table")

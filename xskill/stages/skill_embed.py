@@ -57,7 +57,8 @@ def alignment_check(ctx: StageContext, device: torch.device) -> SkillCheck | Non
         z, labels, names = [], [], []
         for embodiment, episodes in chosen.items():
             for index, starts, episode_labels in episodes:
-                z.append(embed_starts(model, sources[embodiment], index, starts, profile.skill, profile.augment, device))
+                z.append(embed_starts(model, sources[embodiment], index, starts, profile.skill, profile.augment, device,
+                                      embodiment))
                 labels.append(episode_labels)
                 names.append(np.full(len(starts), embodiment))
         z_all = np.concatenate(z)
@@ -100,7 +101,7 @@ def run(ctx: StageContext) -> dict:
     for name, encoder in [("", model), ("untrained/", untrained)]:
         (ctx.out / name).mkdir(exist_ok=True)
         for embodiment in EMBODIMENTS:
-            z = embed_source(encoder, ImageSource(stores[embodiment]), profile.skill, profile.augment, device)
+            z = embed_source(encoder, ImageSource(stores[embodiment]), profile.skill, profile.augment, device, embodiment)
             write_embeddings(ctx.out / f"{name}{embodiment}.zarr", stores[embodiment], z)
     last = curves.rows[-1]
     return {"steps": int(last["step"]), "final_loss": round(last["loss"], 4), "device": str(device)}

@@ -57,7 +57,9 @@ def train_policy(
 
     windows = PolicyWindows(episodes, params.obs_horizon, params.pred_horizon)
     policy = SkillConditionedDiffusionPolicy(windows.obs_shapes, windows.action_dim, windows.z_dim, params, tasks)
-    policy.fit_normalizers(windows.obs, windows.action)
+    lowdim = {k: torch.from_numpy(v[windows.obs_index]) for k, v in windows.obs.items() if k != "image"}
+    chunks = policy.model_actions(lowdim, torch.from_numpy(windows.action[windows.action_index]))
+    policy.fit_normalizers(windows.obs, chunks.numpy())
     policy.to(device).train()
     ema = EMAModel(policy.parameters(), use_ema_warmup=True, power=params.ema_power)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=params.lr, weight_decay=params.weight_decay)

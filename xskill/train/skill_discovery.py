@@ -36,16 +36,39 @@ from xskill.train.checkpoint import GeneratorState, GlobalRngState, TrainingChec
 from xskill.train.curves import CurveLog, Progress
 
 
+EMBODIMENT_NAMES = ("human", "robot")
+Z_MEAN_MOMENTUM = 0.05  # running mean of z per embodiment: ~20 batches of memory
+
+
 class SkillModel(nn.Module):
-    """Skill encoder + prototype layer: clips -> (z, prototype scores)."""
+    """Skill encoder + prototype layer: clips of one embodiment -> (z, prototype scores).
+
+    With `center_per_embodiment`, z is taken relative to its embodiment's mean (the batch's in
+    training, every batch holding one embodiment; a running mean when embedding), so an offset
+    that only says "robot" or "human" cannot decide the prototype.
+    """
 
     def __init__(self, params: SkillParams, image_size: int):
         super().__init__()
         self.encoder = SkillEncoder(params, image_size)
         self.prototypes = Prototypes(params.width, params.prototypes)
+        self.centred = params.center_per_embodiment
+        self.register_buffer("z_mean", torch.zeros(len(EMBODIMENT_NAMES), params.width))
 
-    def forward(self, clips: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def embed(self, clips: torch.Tensor, embodiment: str) -> torch.Tensor:
         z = self.encoder(clips)
+        if not self.centred:
+            return z
+        index = EMBODIMENT_NAMES.index(embodiment)
+        if not self.training:
+            return z - self.z_mean[index]
+        mean = z.mean(0)
+        with torch.no_grad():
+            self.z_mean[index].lerp_(mean.detach(), Z_MEAN_MOMENTUM)
+        return z - mean
+
+    def forward(self, clips: torch.Tensor, embodiment: str) -> tuple[torch.Tensor, torch.Tensor]:
+        z = self.embed(clips, embodiment)
         return z, self.prototypes(z)
 
 
@@ -135,7 +158,7 @@ def train_skill_model(
             _sync(device)
             data_seconds = time.perf_counter() - started
 
-            _, scores = model(views)
+            _, scores = model(views, embodiment)
             scores_1, scores_2 = scores.chunk(2)
             swav = swapped_prediction_loss(
                 scores_1, scores_2, params.sinkhorn_eps, params.sinkhorn_iters, params.temperature
@@ -210,26 +233,28 @@ def embed_starts(
     params: SkillParams,
     augment: AugmentParams,
     device: torch.device,
+    embodiment: str,
 ) -> np.ndarray:
-    """z (float32, (len(starts), width)) of the clips of one episode starting at `starts`, centre
-    crop, `embed_batch` clips per forward pass."""
+    """z (float32, (len(starts), width)) of the clips of one episode of `embodiment` starting at
+    `starts`, centre crop, `embed_batch` clips per forward pass."""
     was_training = model.training
     model.eval()
     offsets = clip_offsets(params)
     parts = []
     for first in range(0, len(starts), params.embed_batch):
         clips = torch.from_numpy(read_clips(source, episode, starts[first : first + params.embed_batch], offsets))
-        parts.append(model.encoder(center_crop_normalise(clips.to(device), augment.crop)).float().cpu().numpy())
+        parts.append(model.embed(center_crop_normalise(clips.to(device), augment.crop), embodiment).float().cpu().numpy())
     model.train(was_training)
     return np.concatenate(parts) if parts else np.zeros((0, params.width), np.float32)
 
 
 def embed_source(
-    model: SkillModel, source: FrameSource, params: SkillParams, augment: AugmentParams, device: torch.device
+    model: SkillModel, source: FrameSource, params: SkillParams, augment: AugmentParams, device: torch.device,
+    embodiment: str,
 ) -> list[np.ndarray]:
     """z_t (float32, (T, width)) for every frame t of every episode: the clip starting at t, centre crop."""
     return [
-        embed_starts(model, source, episode, np.arange(length), params, augment, device)
+        embed_starts(model, source, episode, np.arange(length), params, augment, device, embodiment)
         for episode, length in enumerate(source.lengths)
     ]
 

@@ -48,6 +48,9 @@ policy:
   # Predicting the clean chunk at lr 1e-3 learns several times faster per CPU-second than
   # predicting the noise at 1e-4 (README, "The policy on a CPU"); 32/64/128 costs 1 ms per sample.
   prediction: sample
+  # Offsets from the observed joints: the denoising loss is half that of absolute targets at the
+  # same step (README, "The policy on a CPU").
+  relative_actions: true
   down_dims: [32, 64, 128]
   lr: 1.0e-3
   epochs: 30

@@ -28,8 +28,9 @@ skill:
   freeze_prototypes_iters: 1
   batch_videos: 4
   lr: 3.0e-4
-  iterations: 24  # ~150 steps
-  eval_every: 50
+  # 360 steps: both losses leave their chance levels after ~150 (README, "make pipeline (tiny)")
+  iterations: 60
+  eval_every: 60
   embed_batch: 64
 sat:
   tokens: 32
@@ -40,6 +41,7 @@ sat:
 policy:
   obs: state
   prediction: sample
+  relative_actions: true
   down_dims: [32, 64, 128]
   lr: 1.0e-3
   epochs: 8

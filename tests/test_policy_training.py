@@ -4,8 +4,8 @@ import torch
 
 from xskill.config import PolicyParams
 from xskill.data.windows import PolicyWindows, to_torch
-from xskill.train.checkpoint import load_checkpoint
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
+from xskill.train.checkpoint import load_checkpoint
 from xskill.train.policy import train_policy
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest

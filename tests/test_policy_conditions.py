@@ -1,0 +1,63 @@
+"""What the policy is conditioned on: the sub-task labels of training episodes and the sub-task a
+rollout asks for next."""
+
+import numpy as np
+import pytest
+import torch
+
+from xskill.config import PolicyParams
+from xskill.eval.rollout import TaskSkill, TrackedPromptSkill
+from xskill.io.tables import EpisodeRecord
+from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
+from xskill.stages.policy_train import with_condition
+
+TASKS = ["kettle", "microwave", "slide_cabinet"]
+
+
+def record(tasks, ends, length):
+    return EpisodeRecord(id="e", embodiment="robot", index=0, source="x", source_sha256="", fps=12.5, length=length,
+                         tasks=tasks, task_ends=ends)
+
+
+def policy(condition="task", z_dim=3):
+    params = PolicyParams(obs="state", condition=condition, down_dims=(16, 32), pred_horizon=8, action_horizon=4)
+    return SkillConditionedDiffusionPolicy({"qpos": (2,)}, 2, z_dim, params, TASKS if condition == "task" else ())
+
+
+def test_task_condition_is_the_sub_task_being_done_then_zeros():
+    records = [record(["microwave", "kettle"], [3, 6], 9), record(["slide_cabinet"], [4], 9)]
+    episodes = [{"obs": {}, "action": np.zeros((9, 2)), "z": np.zeros((9, 5))} for _ in records]
+    out, tasks = with_condition(records, episodes, "task")
+    assert tasks == TASKS
+    first = out[0]["z"]
+    assert first.shape == (9, 3)
+    assert [TASKS[i] if row.any() else None for i, row in zip(first.argmax(1), first, strict=True)] == [
+        "microwave"] * 4 + ["kettle"] * 3 + [None] * 2
+    none, _ = with_condition(records, episodes, "none")
+    assert none[0]["z"].shape == (9, 0)
+
+
+def test_task_skill_asks_for_the_first_prompted_sub_task_not_done():
+    skill = TaskSkill(policy(), ["microwave", "kettle", "slide_cabinet"])
+    ask = lambda done: TASKS[int(skill({}, done).argmax())] if skill({}, done).any() else None  # noqa: E731
+    assert ask([]) == "microwave"
+    assert ask(["microwave"]) == "kettle"
+    assert ask(["kettle"]) == "microwave"  # done out of order: microwave is still the first not done
+    assert ask(["microwave", "kettle", "slide_cabinet"]) is None
+
+
+def test_tracked_prompt_follows_the_rollout_forward_only():
+    z_policy = policy("z", z_dim=1)
+    z_policy.obs_encoder.fit_normalizers({"qpos": np.array([[0.0, 0.0], [10.0, 10.0]])}, 0.2)
+    states = np.stack([np.linspace(0, 10, 11)] * 2, axis=1).astype(np.float32)
+    skill = TrackedPromptSkill(z_policy, {"qpos": states}, np.arange(11, dtype=np.float32)[:, None], window=4)
+    skill.start(np.random.default_rng(0))
+    at = lambda q: float(skill({"qpos": torch.tensor([[q, q]])}, [])[0, 0])  # noqa: E731
+    assert at(2.1) == 2.0
+    assert at(9.0) == 5.0  # at most `window` frames ahead per call
+    assert at(0.0) == 5.0  # never backwards
+
+
+def test_policy_condition_is_validated():
+    with pytest.raises(ValueError, match="one condition entry per task"):
+        policy("task", z_dim=2)

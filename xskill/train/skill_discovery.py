@@ -35,7 +35,6 @@ from xskill.models.tcn import tcn_loss
 from xskill.train.checkpoint import GeneratorState, GlobalRngState, TrainingCheckpoint, load_checkpoint
 from xskill.train.curves import CurveLog, Progress
 
-
 EMBODIMENT_NAMES = ("human", "robot")
 Z_MEAN_MOMENTUM = 0.05  # running mean of z per embodiment: ~20 batches of memory
 

@@ -33,23 +33,21 @@ skill:
   # 3e-4: at 1e-3 a fresh encoder can settle in the collapsed state (both losses at chance).
   lr: 3.0e-4
   freeze_prototypes_iters: 1
-  # ~38 steps per iteration (300 videos / 8); ~1.2 s a step on this 2-core CPU.
+  # ~38 steps per iteration (300 videos / 8); ~0.9 s a step on one core of this CPU (19.5 min in all).
   iterations: 30
   eval_every: 100
   embed_batch: 256
 sat:
   tokens: 100
   layers: 2
-  # An epoch is every robot frame (~50k, ~195 steps of 256).
+  # An epoch is every robot frame (~50k, ~173 steps of 256 after the held-out split).
   epochs: 3
   batch: 256
 policy:
   obs: state
-  # Predicting the clean chunk at lr 1e-3 learns several times faster per CPU-second than
-  # predicting the noise at 1e-4 (README, "The policy on a CPU"); 32/64/128 costs 1 ms per sample.
+  # The CPU setting (README, "Deviations" and "The `kitchen` run"): the clean chunk at lr 1e-3,
+  # as offsets from the observed joints, U-Net 32/64/128 (~0.26 s a step of 256 on one core).
   prediction: sample
-  # Offsets from the observed joints: the denoising loss is half that of absolute targets at the
-  # same step (README, "The policy on a CPU").
   relative_actions: true
   down_dims: [32, 64, 128]
   lr: 1.0e-3

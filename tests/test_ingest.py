@@ -5,7 +5,7 @@ import time
 import cv2
 import numpy as np
 import torch
-from conftest import TEST_PROFILES, write_log
+from conftest import TEST_PROFILES, write_clip, write_log
 from typer.testing import CliRunner
 
 from xskill.cli import app
@@ -163,3 +163,14 @@ def test_sim_state_of_the_wrong_size_is_rejected_naming_the_log(data_dir, tmp_pa
     assert result.exit_code == 1
     assert "robot0.mcap: cannot replay its simulator state in the kitchen model" in result.output
     assert "3 bad input file(s)" in result.output
+
+
+def test_ingest_of_own_videos_needs_no_profile_and_no_collect(tmp_path):
+    """`xskill ingest --videos clip.mp4` under the default profile: own files switch the simulated
+    collect off, so nothing upstream is missing."""
+    clip = write_clip(tmp_path / "clip.mp4", frames=20)
+    result = xskill("ingest", "--videos", str(clip), "--runs-dir", str(tmp_path / "runs"))
+    assert result.exit_code == 0, result.output
+    table = read_episodes(tmp_path / "runs" / "tiny" / "ingest" / "episodes.parquet")
+    assert [r.embodiment for r in table] == ["human"] and table[0].length > 0
+    assert not (tmp_path / "runs" / "tiny" / "collect").exists()

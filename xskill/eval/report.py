@@ -58,6 +58,7 @@ def run_summary(run_dir: Path) -> dict[str, Any]:
     return {
         "run": run_dir.name,
         "profile": profile.get("name"),
+        "profile_values": profile,
         "condition": (profile.get("policy") or {}).get("condition", "z"),
         "prototypes": (profile.get("skill") or {}).get("prototypes"),
         "results": _json(run_dir / "evaluate" / "results.json"),
@@ -99,7 +100,8 @@ def report_markdown(report: dict[str, Any]) -> str:
     k = report["prototypes"]
     paper = PAPER_TABLE_1.get(k, PAPER_TABLE_1[128])
     lines = [f"# Run {report['run']}", "",
-             f"Profile `{report['profile']}`, policy.condition `{report['condition']}`, K = {k}, commit `{report['commit']}`.", ""]
+             f"Profile `{report['profile']}` (every value in summary.json), policy.condition `{report['condition']}`, K = {k}; "
+             f"report written at commit `{report['commit']}`.", ""]
     results = report["results"]
     lines += ["## Table 1", "", "% of prompted sub-tasks completed in the prompted order.", "",
               "| | Same x1 | Cross x1 | Cross x1.5 |", "|---|---|---|---|",

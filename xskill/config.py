@@ -56,6 +56,10 @@ class CollectParams(Section):
     max_attempts_per_episode: int = Field(5, ge=1, description="retries before an episode slot is given up")
     stuck_steps: int = Field(40, ge=5, description="abort an attempt after this many steps without progress")
     speed_variation: float = Field(0.2, ge=0.0, lt=1.0, description="operator speed +- this fraction")
+    action_noise: float = Field(
+        0.0, ge=0.0, description="rad, std of a slowly varying offset on the executed arm targets of training "
+        "demonstrations, not recorded (DART: the log shows the corrections a policy needs off the path)"
+    )
     jpeg_quality: int = Field(90, ge=10, le=100)
 
 

@@ -109,10 +109,13 @@ class TeleopVariation:
     pause_probability: float = 0.15  # chance of a short hesitation between phases
     pause_steps: tuple[int, int] = (1, 4)
     approach_spread: float = 0.05  # m, spread of the transit via points (different paths)
+    # rad, std of a slowly varying offset added to the executed arm targets but not recorded
+    # (DART: the logged action is the operator's correction back from a perturbed state)
+    action_noise: float = 0.0
 
     @classmethod
     def none(cls) -> "TeleopVariation":
-        return cls((1.0, 1.0), 0.0, 0.0, 0.0, (0, 0), 0.0)
+        return cls((1.0, 1.0), 0.0, 0.0, 0.0, (0, 0), 0.0, 0.0)
 
 
 class Operator:

@@ -10,11 +10,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from xskill.sim.ik import N_ARM_JOINTS
 from xskill.sim.kitchen import MAX_STEPS, TASKS, KitchenEnv
 from xskill.sim.motion import Operator, TeleopVariation
 from xskill.sim.skills import SKILLS
 
 END_HOLD_STEPS = 4  # steps recorded after the last sub-task completes
+# Step-to-step correlation of the executed-action noise: an offset lasts ~10 steps (0.8 s), long
+# enough to move the arm off the planned path rather than jitter around it.
+ACTION_NOISE_CORRELATION = 0.9
+# Only free motion towards a handle is perturbed (where a policy's errors start); in contact the
+# offset fades within a few steps, or the operator would fail the grasp and the attempt be lost.
+PERTURBED_PHASES = ("reach",)
+CONTACT_FADE = 0.5
 PROGRESS_EPSILON = 0.002  # a phase's `remaining` must shrink by this much to count as progress
 
 
@@ -67,6 +75,27 @@ class _Recorder:
                 for key, rows in self.rows.items()}
 
 
+class ActionPerturbation:
+    """An AR(1) offset on the arm joints of each executed action, of stationary std `std`, in the
+    perturbed phases (the identity when `std` is 0: noise-free demonstrations draw no numbers)."""
+
+    def __init__(self, std: float, rng: np.random.Generator):
+        self.std, self.rng = std, rng
+        self.offset = np.zeros(N_ARM_JOINTS)
+
+    def __call__(self, action: np.ndarray, phase: str) -> np.ndarray:
+        if self.std == 0:
+            return action
+        if phase.split(":")[-1] in PERTURBED_PHASES:
+            rho = ACTION_NOISE_CORRELATION
+            self.offset = rho * self.offset + np.sqrt(1 - rho**2) * self.std * self.rng.standard_normal(N_ARM_JOINTS)
+        else:
+            self.offset = CONTACT_FADE * self.offset
+        executed = np.array(action, dtype=np.float64)
+        executed[:N_ARM_JOINTS] += self.offset
+        return executed
+
+
 def demonstrate(task_order: Sequence[str], seed: int, max_steps: int = MAX_STEPS,
                 variation: TeleopVariation | None = None, stuck_steps: int = 40) -> Demonstration:
     """Perform `task_order` with the scripted operator; deterministic in (task_order, seed).
@@ -82,6 +111,7 @@ def demonstrate(task_order: Sequence[str], seed: int, max_steps: int = MAX_STEPS
     env = KitchenEnv(max_steps=max_steps)
     observation, _ = env.reset(seed=seed)
     operator = Operator(env, np.random.default_rng(seed), variation)
+    perturb = ActionPerturbation(variation.action_noise, np.random.default_rng([seed, 1]))
     recorder = _Recorder()
     events: list[tuple[int, str, str]] = []
     phases: list[str] = []
@@ -112,7 +142,7 @@ def demonstrate(task_order: Sequence[str], seed: int, max_steps: int = MAX_STEPS
             recorder.add(observation, env.get_sim_state(), command.action)
             phases.append(command.phase)
             known = env.completed
-            observation, _, _, _, info = env.step(command.action)
+            observation, _, _, _, info = env.step(perturb(command.action, command.phase))
             for finished in info["completed"][len(known):]:
                 if finished != task:
                     return TaskAttempt(task, False, env.steps - start, f"completed another task: {finished}")

@@ -77,7 +77,10 @@ def collect_slot(job: tuple[Slot, Profile, Path]) -> dict:
     """Attempts one slot until success or the attempt budget; writes the log; returns the attempts."""
     slot, profile, folder = job
     params = profile.collect
-    variation = TeleopVariation(speed_range=(1 - params.speed_variation, 1 + params.speed_variation))
+    # Prompts are clean: they show the task, the training demonstrations also show recoveries.
+    noise = params.action_noise if slot.split == "train" else 0.0
+    variation = TeleopVariation(speed_range=(1 - params.speed_variation, 1 + params.speed_variation),
+                                action_noise=noise)
     attempts = []
     for attempt in range(params.max_attempts_per_episode):
         demo = demonstrate(slot.order, seed=slot.seed + attempt, max_steps=profile.sim.max_steps,

@@ -9,6 +9,10 @@ collect:
 ingest:
   render_sphere: false
   max_resolution: 480
+  # Phones and webcams at 25-60 fps, landscape or portrait, go into one store per embodiment: every
+  # episode is resampled to 10 fps and padded into 360x480 (docs/data-formats.md).
+  fps: 10
+  frame_size: [360, 480]
 augment:
   fps: 10
 skill:

@@ -14,6 +14,7 @@ from xskill.data.augment import ClipAugmenter, random_crop
 from xskill.data.frames import resample_indices, speed_up
 from xskill.io.episode_store import EpisodeStore
 from xskill.io.tables import read_episodes
+from xskill.io.video import write_video
 
 PROFILE = str(TEST_PROFILES / "io.yaml")
 runner = CliRunner()
@@ -174,3 +175,58 @@ def test_ingest_of_own_videos_needs_no_profile_and_no_collect(tmp_path):
     table = read_episodes(tmp_path / "runs" / "tiny" / "ingest" / "episodes.parquet")
     assert [r.embodiment for r in table] == ["human"] and table[0].length > 0
     assert not (tmp_path / "runs" / "tiny" / "collect").exists()
+
+
+def _ramp_clip(path, fps: float, height: int, width: int, seconds: float = 2.0):
+    """A clip whose grey level rises from 0 to 200 over its duration: a frame's level says when it was."""
+    n = round(seconds * fps)
+    levels = np.round(np.arange(n) * 200 / (n - 1)).astype(np.uint8)
+    frames = np.broadcast_to(levels[:, None, None, None], (n, height, width, 3)).copy()
+    write_video(path, frames, fps, {"tasks": ["kettle"], "task_ends": [n - 1]})
+    return n
+
+
+def test_videos_of_any_rate_and_size_go_into_one_store(tmp_path):
+    """Clips at 10-60 fps, landscape, portrait and square, ingest in one command: every episode at
+    the store's rate (duration x rate frames, each the source frame shown at its time) and frame size (padded),
+    with the source rate and size in the episodes table."""
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    sources = {10: (240, 320), 15: (480, 270), 25: (96, 128), 30: (360, 640), 60: (128, 128)}
+    for fps, (h, w) in sources.items():
+        _ramp_clip(clips / f"clip{fps:02d}.mp4", fps, h, w)
+    result = xskill("ingest", "--videos", str(clips), "--runs-dir", str(tmp_path / "runs"), "--run", "mixed",
+                    "--set", "ingest.fps=10", "--set", "ingest.frame_size=[60,80]")
+    assert result.exit_code == 0, result.output
+    ingest = tmp_path / "runs" / "mixed" / "ingest"
+    store = EpisodeStore.open(ingest / "human.zarr")
+    assert store.fps == 10 and store.lengths == [20] * 5  # 2 s x 10 fps each
+    table = read_episodes(ingest / "episodes.parquet")
+    assert [(r.source_fps, (r.source_height, r.source_width)) for r in table] == list(sources.items())
+    assert all(r.fps == 10 and r.length == 20 and r.task_ends == [19] for r in table)
+    for index, (fps, (h, w)) in enumerate(sources.items()):
+        episode = store.get_episode(index, ["image", "timestamp"])
+        assert episode["image"].shape == (20, 60, 80, 3)
+        np.testing.assert_allclose(episode["timestamp"], np.arange(20) / 10)
+        # frame k of the store is the source frame shown at k / 10 s (the latest not after it)
+        expected = np.round(np.floor(np.arange(20) / 10 * fps + 1e-9) * 200 / (2 * fps - 1))
+        centre = episode["image"][:, 30, 40, 0].astype(float)
+        assert np.abs(centre - expected).max() <= 6, (fps, centre, expected)
+    portrait = store.get_episode(1, ["image"])["image"]  # 480x270 padded into 60x80: bars left and right
+    assert portrait[:, :, :15].max() <= 16 and portrait[5, :, 25:55].mean() > 16
+    assert "Conformed to their store's rate and frame size: 5" in (ingest / "report.md").read_text()
+
+
+def test_a_video_slower_than_its_store_is_refused_with_the_reason(tmp_path):
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    _ramp_clip(clips / "a_fast.mp4", 30, 48, 64)
+    _ramp_clip(clips / "b_slow.mp4", 5, 48, 64)
+    args = ["ingest", "--videos", str(clips), "--runs-dir", str(tmp_path / "runs"), "--run", "slow", "--set", "ingest.fps=10"]
+    refused = xskill(*args)
+    assert refused.exit_code == 1
+    assert "b_slow.mp4: 5 fps is slower than this store's 10 fps" in refused.output
+    assert not (tmp_path / "runs" / "slow" / "ingest" / "episodes.parquet").exists()
+    kept = xskill(*args, "--skip-bad")
+    assert kept.exit_code == 0, kept.output
+    assert [r.source_fps for r in read_episodes(tmp_path / "runs" / "slow" / "ingest" / "episodes.parquet")] == [30]

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError, model_validator
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PROFILE_DIR = REPO_ROOT / "pipeline"
@@ -78,7 +78,16 @@ class IngestParams(Section):
     videos: list[str] = Field([], description="extra video files or folders")
     video_embodiment: str = "human"
     render_sphere: bool = Field(True, description="re-render sim logs as the sphere agent (human side)")
-    max_resolution: int | None = Field(None, ge=16, description="cap on the stored image side")
+    max_resolution: int | None = Field(None, ge=16, description="cap on the longer image side while decoding")
+    fps: float | None = Field(
+        None, gt=0, description="rate every episode of a store is resampled to (None: each store takes its first episode's)"
+    )
+    frame_size: tuple[PositiveInt, PositiveInt] | None = Field(
+        None, description="(height, width) of stored frames (None: each store takes its first episode's)"
+    )
+    fit: Literal["pad", "crop"] = Field(
+        "pad", description="how a frame of another aspect ratio fits frame_size: black bars or a centre crop"
+    )
     skip_bad: bool = False
     topics: TopicMap = TopicMap()
 

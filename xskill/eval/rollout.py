@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from xskill.data.frames import center_crop, square_resize
+from xskill.data.frames import center_crop, fit_frames
 from xskill.eval.metrics import in_order_completed
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
 from xskill.models.sat import SkillAlignmentTransformer, sample_skill_tokens
@@ -125,7 +125,7 @@ class ObservationSpec:
 
 def policy_observation(obs: dict, spec: ObservationSpec) -> dict[str, np.ndarray]:
     if spec.kind == "image+proprio":
-        image = center_crop(square_resize(obs["image"][None], spec.image_size), spec.crop)[0]
+        image = center_crop(fit_frames(obs["image"][None], spec.image_size, spec.image_size, "crop"), spec.crop)[0]
         return {"image": image, "qpos": obs["qpos"].astype(np.float32)}
     return {"qpos": obs["qpos"].astype(np.float32), "object_qpos": obs["object_qpos"].astype(np.float32)}
 

@@ -21,6 +21,9 @@ EPISODE_SCHEMA = pa.schema(
         ("tasks", pa.list_(pa.string())),  # sub-tasks in the order they were done, where known
         ("task_ends", pa.list_(pa.int64())),  # frame at which each of them was completed
         ("split", pa.string()),  # train | prompt
+        ("source_fps", pa.float64()),  # the file's own rate and frame size, before ingest conformed them
+        ("source_height", pa.int64()),
+        ("source_width", pa.int64()),
     ]
 )
 
@@ -37,6 +40,9 @@ class EpisodeRecord:
     tasks: list[str] = field(default_factory=list)
     task_ends: list[int] = field(default_factory=list)
     split: str = "train"
+    source_fps: float = 0.0
+    source_height: int = 0
+    source_width: int = 0
 
 
 def write_episodes(path: Path, records: list[EpisodeRecord]) -> None:

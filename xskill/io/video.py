@@ -28,6 +28,7 @@ class Video:
     frames: np.ndarray  # (T, H, W, 3) uint8 RGB
     timestamps_s: np.ndarray  # (T,)
     fps: float
+    source_size: tuple[int, int]  # (height, width) in the file, before max_side
     sidecar: dict[str, Any] = field(default_factory=dict)
 
 
@@ -48,6 +49,8 @@ def read_video(path: Path, max_side: int | None = None) -> Video:
             if not ok:
                 break
             stamps.append(capture.get(cv2.CAP_PROP_POS_MSEC) / 1000.0)
+            if frames is None:
+                source_size = frame.shape[:2]
             frame = fit_max_side(frame, max_side)
             if frames is None:
                 capacity = max(int(capture.get(cv2.CAP_PROP_FRAME_COUNT)), 1)  # an estimate in some containers
@@ -68,7 +71,7 @@ def read_video(path: Path, max_side: int | None = None) -> Video:
     timestamps = np.asarray(stamps, dtype=np.float64)
     if not np.all(np.diff(timestamps) > 0):  # some containers report no per-frame times
         timestamps = np.arange(count) / fps
-    return Video(path, frames, timestamps, float(fps), read_sidecar(path))
+    return Video(path, frames, timestamps, float(fps), source_size, read_sidecar(path))
 
 
 def fit_max_side(frame: np.ndarray, max_side: int | None) -> np.ndarray:

@@ -17,7 +17,7 @@ import torch
 
 from xskill.config import AugmentParams
 from xskill.data.augment import IMAGENET_MEAN, IMAGENET_STD, ClipAugmenter
-from xskill.data.frames import resample_indices, square_resize
+from xskill.data.frames import fit_frames, resample_indices
 from xskill.engine.pipeline import StageContext
 from xskill.io.episode_store import EpisodeStore
 
@@ -78,7 +78,7 @@ def run(ctx: StageContext) -> dict:
                 stamps = source.get_episode(episode, ["timestamp"])["timestamp"]
                 index = resample_indices(stamps, params.fps)
                 frames = source.frames(episode, index)
-                out.add_episode({"image": square_resize(frames, params.size), "source_index": index})
+                out.add_episode({"image": fit_frames(frames, params.size, params.size, "crop"), "source_index": index})
         counts[f"{embodiment}_frames"] = int(sum(out.lengths))
         outputs[embodiment] = EpisodeStore.open(ctx.out / f"{embodiment}.zarr")
         if embodiment == "robot":

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from xskill.config import CameraParams, IngestParams
+from xskill.data.frames import Fit, fit_frames, resample_indices, resampled_index, same_rate
 from xskill.engine.executor import ThreadExecutor
 from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.io.episode_store import EpisodeStore
@@ -34,9 +35,10 @@ class LoadedEpisode:
     record: EpisodeRecord
 
 
-def decode_jpegs(path: Path, topic: str, images: list[bytes], max_side: int | None) -> np.ndarray:
-    """All of an episode's images, decoded straight into one array."""
-    first = fit_max_side(_decode_image(path, topic, images[0], 0), max_side)
+def decode_jpegs(path: Path, topic: str, images: list[bytes], max_side: int | None) -> tuple[np.ndarray, tuple[int, int]]:
+    """All of an episode's images, decoded straight into one array, and their size in the log."""
+    source = _decode_image(path, topic, images[0], 0)
+    first = fit_max_side(source, max_side)
     frames = np.empty((len(images), *first.shape), np.uint8)
     frames[0] = first
     for step in range(1, len(images)):
@@ -44,7 +46,7 @@ def decode_jpegs(path: Path, topic: str, images: list[bytes], max_side: int | No
         if frame.shape != first.shape:
             raise TeleopLogError(f"{path}: image size changes within the episode (step {step}: {frame.shape[:2]}, step 0: {first.shape[:2]})")
         frames[step] = frame
-    return frames
+    return frames, source.shape[:2]
 
 
 def _decode_image(path: Path, topic: str, data: bytes, step: int) -> np.ndarray:
@@ -62,7 +64,7 @@ def episode_facts(log: TeleopEpisode) -> dict:
             "tasks": tasks, "task_ends": ends}
 
 
-def teleop_record(log: TeleopEpisode) -> EpisodeRecord:
+def teleop_record(log: TeleopEpisode, source_size: tuple[int, int]) -> EpisodeRecord:
     facts = episode_facts(log)
     return EpisodeRecord(
         id=facts["episode_id"],
@@ -75,14 +77,18 @@ def teleop_record(log: TeleopEpisode) -> EpisodeRecord:
         tasks=facts["tasks"],
         task_ends=facts["task_ends"],
         split=facts["split"],
+        source_fps=log.fps,
+        source_height=source_size[0],
+        source_width=source_size[1],
     )
 
 
 def load_teleop(job: tuple[Path, IngestParams]) -> LoadedEpisode:
     path, params = job
     log = read_teleop_log(path, params.topics)
+    frames, source_size = decode_jpegs(path, params.topics.image, log.images, params.max_resolution)
     arrays = {
-        "image": decode_jpegs(path, params.topics.image, log.images, params.max_resolution),
+        "image": frames,
         "timestamp": (log.timestamps_ns - log.timestamps_ns[0]) / 1e9,
         "qpos": log.qpos,
         "qvel": log.qvel,
@@ -90,7 +96,7 @@ def load_teleop(job: tuple[Path, IngestParams]) -> LoadedEpisode:
     }
     if log.sim_state is not None:
         arrays["sim_state"] = log.sim_state
-    return LoadedEpisode(arrays, teleop_record(log))
+    return LoadedEpisode(arrays, teleop_record(log, source_size))
 
 
 @dataclass(frozen=True)
@@ -148,6 +154,9 @@ def load_video(job: tuple[Path, IngestParams]) -> LoadedEpisode:
         tasks=tasks,
         task_ends=ends,
         split=str(side.get("split", "train")),
+        source_fps=video.fps,
+        source_height=video.source_size[0],
+        source_width=video.source_size[1],
     )
     return LoadedEpisode({"image": video.frames, "timestamp": video.timestamps_s}, record)
 
@@ -157,27 +166,51 @@ def load_video(job: tuple[Path, IngestParams]) -> LoadedEpisode:
 INGEST_CHUNK_FRAMES = 64
 
 
-class StoreWriter:
-    """Opens each embodiment's store on its first episode (features from that episode)."""
+def conform(episode: LoadedEpisode, fps: float, frame_size: tuple[int, int], fit: Fit) -> LoadedEpisode:
+    """The episode at its store's rate (nearest frames; sub-task ends follow) and frame size
+    (aspect kept). A slower episode is refused: frames cannot be made up."""
+    record, arrays = episode.record, episode.arrays
+    if not same_rate(record.fps, fps):
+        if record.fps < fps:
+            raise ValueError(f"{record.source}: {record.fps:g} fps is slower than this store's {fps:g} fps and frames "
+                             f"cannot be made up; set ingest.fps to {record.fps:g} or lower to keep it")
+        indices = resample_indices(arrays["timestamp"], fps)
+        arrays = {key: value[indices] for key, value in arrays.items()}
+        arrays["timestamp"] = np.arange(len(indices)) / fps
+        record.task_ends = [resampled_index(indices, end) for end in record.task_ends]
+    record.fps, record.length = fps, len(arrays["image"])
+    arrays["image"] = fit_frames(arrays["image"], *frame_size, fit)
+    return LoadedEpisode(arrays, record)
 
-    def __init__(self, out: Path):
-        self.out = out
+
+class StoreWriter:
+    """Opens each embodiment's store on its first episode: its rate and frame size are the
+    profile's (ingest.fps, ingest.frame_size) or that episode's; every episode is conformed to them."""
+
+    def __init__(self, out: Path, params: IngestParams):
+        self.out, self.params = out, params
         self.stores: dict[str, EpisodeStore] = {}
 
     def add(self, episode: LoadedEpisode) -> int:
         embodiment = episode.record.embodiment
         if embodiment not in self.stores:
+            fps = self.params.fps or episode.record.fps
+            height, width = self.params.frame_size or episode.arrays["image"].shape[1:3]
             features = {k: (v.shape[1:], str(v.dtype)) for k, v in episode.arrays.items()}
+            features["image"] = ((height, width, 3), "uint8")
             self.stores[embodiment] = EpisodeStore.create(
-                self.out / f"{embodiment}.zarr", features, episode.record.fps, chunk_frames=INGEST_CHUNK_FRAMES
+                self.out / f"{embodiment}.zarr", features, fps, chunk_frames=INGEST_CHUNK_FRAMES
             )
         store = self.stores[embodiment]
-        if abs(store.fps - episode.record.fps) > 1e-6:
-            raise ValueError(f"{episode.record.source}: {episode.record.fps} fps, but this store's episodes are {store.fps} fps")
         try:
+            episode = conform(episode, store.fps, tuple(store.features["image"]["shape"][:2]), self.params.fit)
             return store.add_episode(episode.arrays)
         except ValueError as exc:
-            raise ValueError(f"{episode.record.source}: {exc}") from exc
+            source = episode.record.source
+            raise ValueError(str(exc) if str(exc).startswith(source) else f"{source}: {exc}") from exc
+
+    def frame_sizes(self) -> dict[str, tuple[int, int]]:
+        return {embodiment: tuple(store.features["image"]["shape"][:2]) for embodiment, store in self.stores.items()}
 
     def close(self, required: tuple[str, ...]) -> None:
         for store in self.stores.values():
@@ -216,7 +249,7 @@ def run(ctx: StageContext) -> dict:
     # Decoding runs in threads of this process: OpenCV releases the GIL, and the frames go to the
     # store's writer thread without being copied between processes.
     decoder = ThreadExecutor(ctx.profile.engine.workers, show_progress=not ctx.console.quiet)
-    writer = StoreWriter(ctx.out)
+    writer = StoreWriter(ctx.out, params)
     records: list[EpisodeRecord] = []
 
     def ingest(loader, paths: list[Path], desc: str) -> None:
@@ -252,7 +285,7 @@ def run(ctx: StageContext) -> dict:
     if not records:
         raise StageFailed("ingest: every input was rejected")
     write_episodes(ctx.out / "episodes.parquet", records)
-    (ctx.out / "report.md").write_text(ingest_report(records, list(rejected.items())))
+    (ctx.out / "report.md").write_text(ingest_report(records, list(rejected.items()), writer.frame_sizes()))
     return {
         "robot_episodes": sum(r.embodiment == ROBOT for r in records),
         "human_episodes": sum(r.embodiment == HUMAN for r in records),
@@ -261,7 +294,8 @@ def run(ctx: StageContext) -> dict:
     }
 
 
-def ingest_report(records: list[EpisodeRecord], rejected: list[tuple[str, str]]) -> str:
+def ingest_report(records: list[EpisodeRecord], rejected: list[tuple[str, str]], sizes: dict[str, tuple[int, int]]) -> str:
+    """sizes: each store's (height, width)."""
     lines = ["# Ingest report", "", "| embodiment | split | episodes | frames | mean duration (s) |", "|---|---|---|---|---|"]
     groups: dict[tuple[str, str], list[EpisodeRecord]] = {}
     for r in records:
@@ -270,6 +304,9 @@ def ingest_report(records: list[EpisodeRecord], rejected: list[tuple[str, str]])
         frames = sum(r.length for r in rs)
         duration = np.mean([r.length / r.fps for r in rs])
         lines.append(f"| {embodiment} | {split} | {len(rs)} | {frames} | {duration:.1f} |")
+    conformed = [r for r in records if not same_rate(r.source_fps, r.fps) or (r.source_height, r.source_width) != sizes[r.embodiment]]
+    lines += ["", f"## Conformed to their store's rate and frame size: {len(conformed)}", ""]
+    lines += [f"- `{r.source}`: {r.source_fps:g} fps, {r.source_width}x{r.source_height} -> {r.fps:g} fps" for r in conformed] or ["none"]
     lines += ["", f"## Rejected files: {len(rejected)}", ""]
     lines += [f"- `{path}`: {why}" for path, why in rejected] or ["none"]
     return "\n".join(lines) + "\n"

@@ -64,3 +64,22 @@ def test_killed_collect_resumes_without_redoing_finished_episodes(tmp_path):
     assert f"resuming, {len(finished)} of 3 episodes already collected" in console.export_text()
     for name, mtime in finished.items():  # committed by hard link: the very files, not redone
         assert (run / "collect" / "logs" / name).stat().st_mtime_ns == mtime
+
+
+def test_collected_log_passes_reruns_own_mcap_check(tmp_path):
+    """Rerun's MCAP reader (`rerun mcap check --full`, shipped with rerun-sdk) accepts every channel
+    of a collected log: the logs are ordinary MCAP that other tools open."""
+    import re
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    profile = load_profile("tiny", ["sim.render_size=32", "collect.max_attempts_per_episode=3"])
+    assert collect_slot((Slot("train-0000", ("microwave",), "train", seed=1), profile, tmp_path))["success"]
+    rerun = shutil.which("rerun", path=str(Path(sys.executable).parent)) or "rerun"
+    check = subprocess.run([rerun, "mcap", "check", "--full", str(tmp_path / "train-0000.mcap")],
+                           capture_output=True, text=True, timeout=120)
+    assert check.returncode == 0, check.stdout + check.stderr
+    rows = {topic: status for status, topic in re.findall(r"^(\w+)\s+\d+\s+\d+\s+(/\S+)", check.stdout, flags=re.M)}
+    assert rows == dict.fromkeys(["/camera/front/image", "/robot/joint_state", "/robot/action", "/task/events", "/sim/state"], "ok")

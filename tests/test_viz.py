@@ -164,10 +164,12 @@ def test_recording_has_every_view(run_dir):
     assert column(entities["rollouts/cross-0/prompt"], "frame") == list(range(EPISODES["p0"][2]))  # the human prompt video
     assert "rollouts/summary" in entities
 
-    # training: one entity per stage and metric, skill-embed split by embodiment, on the step timeline
+    # training: one entity per stage and metric, skill-embed split by embodiment, on the step
+    # timeline and on frame (the one the viewer opens on) alike
     curves = pq.read_table(run_dir / "skill-embed/curves.parquet").to_pylist()
     robot_steps = [row["step"] for row in curves if row["embodiment"] == "robot"]
     assert column(entities["training/skill-embed/loss/robot"], "step") == robot_steps
+    assert column(entities["training/skill-embed/loss/robot"], "frame") == robot_steps
     assert column(entities["training/policy-train/loss"], "step") == list(range(1, 11))
     assert "training/policy-train/lr" in entities and "training/policy-train/epoch" not in entities
 

@@ -31,9 +31,8 @@ def build_blueprint(contents: Contents) -> rrb.Blueprint:
         tabs.append(skill_space_view("Skill space", [episodes.TRAJECTORIES]))
     tabs += [episode_tab(i, embodiments, contents.skill_space) for i, embodiments in contents.episodes.items()]
     tabs += [rollout_tab(i, has_prompt, contents.skill_space) for i, has_prompt in contents.rollouts.items()]
-    if contents.training:
-        # A time series view plots against the time panel's timeline, and that starts on `frame`.
-        tabs.append(rrb.Grid(*training_views(contents.training), name=f"Training (timeline: {training.STEP})"))
+    if contents.training:  # on both timelines (see viz/training.py)
+        tabs.append(rrb.Grid(*training_views(contents.training), name="Training"))
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=0),
         rrb.BlueprintPanel(state="collapsed"),

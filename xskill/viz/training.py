@@ -1,6 +1,10 @@
 """Training curves of every stage that trained a model, as time series on the `step` timeline: one
 entity per stage and metric (`training/<stage>/<metric>`), split per value of a text column such as
-the embodiment of each skill-embed batch (`training/skill-embed/loss/robot`)."""
+the embodiment of each skill-embed batch (`training/skill-embed/loss/robot`).
+
+A time series view plots against the time panel's timeline, and a view cannot pick its own (Rerun
+issue 6828); the panel opens on `frame` for the episodes, so the curves are on `frame` too (frame =
+step), and the Training tab shows them whichever of the two is selected."""
 
 from __future__ import annotations
 
@@ -9,6 +13,7 @@ import pyarrow as pa
 import rerun as rr
 
 from xskill.viz.colors import EMBODIMENT_COLORS
+from xskill.viz.columns import FRAME
 
 ROOT = "training"
 STEP = "step"
@@ -40,7 +45,7 @@ def log_curves(rec: rr.RecordingStream, stage: str, table: pa.Table) -> None:
             entity = "/".join([metric_entity(stage, metric), *map(rr.escape_entity_path_part, map(str, group))])
             color = EMBODIMENT_COLORS.get(group[0]) if group else None
             rec.log(entity, rr.SeriesLines(names=" ".join(map(str, group)) or metric, colors=color), static=True)
-            indexes = [rr.TimeColumn(STEP, sequence=steps[keep])]
+            indexes = [rr.TimeColumn(STEP, sequence=steps[keep]), rr.TimeColumn(FRAME, sequence=steps[keep])]
             indexes += [rr.TimeColumn(c, sequence=v[keep].astype(np.int64)) for c, v in counters.items()
                         if np.all(np.isfinite(v[keep])) and np.all(v[keep] % 1 == 0)]
             rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values[keep]))

@@ -18,12 +18,13 @@ stages:
     help: Teleop logs (MCAP) and videos -> per-embodiment episode stores (Zarr) and the episodes table; simulated logs are also re-rendered as the sphere agent.
     module: xskill.stages.ingest
     deps: [collect]
-    inputs: [ingest.teleop, ingest.videos]
+    inputs: [ingest.teleop, ingest.videos, ingest.lerobot]
     params: [collect.enabled, sim.render_size, sim.camera, ingest]
     outs: [robot.zarr, human.zarr, episodes.parquet, report.md]
     options:
       teleop: {param: ingest.teleop, kind: paths, help: ".mcap teleop logs or folders of them (replaces the profile's list)"}
       videos: {param: ingest.videos, kind: paths, help: "video files or folders (replaces the profile's list)"}
+      lerobot: {param: ingest.lerobot, kind: paths, help: "LeRobot dataset folders, v2.1 or v3.0 (replaces the profile's list; features: ingest.lerobot_features)"}
       embodiment: {param: ingest.video_embodiment, kind: text, help: "embodiment of the videos"}
       skip-bad: {param: ingest.skip_bad, kind: flag, help: "ingest the good files and report the bad ones instead of failing"}
   augment:

@@ -204,7 +204,7 @@ def test_videos_of_any_rate_and_size_go_into_one_store(tmp_path):
     table = read_episodes(ingest / "episodes.parquet")
     assert [(r.source_fps, (r.source_height, r.source_width)) for r in table] == list(sources.items())
     assert all(r.fps == 10 and r.length == 20 and r.task_ends == [19] for r in table)
-    for index, (fps, (h, w)) in enumerate(sources.items()):
+    for index, fps in enumerate(sources):
         episode = store.get_episode(index, ["image", "timestamp"])
         assert episode["image"].shape == (20, 60, 80, 3)
         np.testing.assert_allclose(episode["timestamp"], np.arange(20) / 10)

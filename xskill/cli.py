@@ -27,6 +27,7 @@ from xskill.engine.runs import (
 )
 from xskill.engine.stages import StagesError, StageSpec, load_stages
 from xskill.eval.results import ablation_table
+from xskill.io.lerobot import LeRobotError
 from xskill.io.teleop_log import TeleopLogError
 
 console = Console(stderr=True, soft_wrap=True)  # long paths stay whole and greppable
@@ -76,7 +77,8 @@ def guarded(fn):
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
-        except (ProfileError, RunError, StageFailed, StagesError, TeleopLogError, FileNotFoundError) as exc:
+        except (ProfileError, RunError, StageFailed, StagesError, TeleopLogError, LeRobotError, FileNotFoundError,
+                FileExistsError) as exc:
             console.print(f"[bold red]error:[/] {exc}")
             raise typer.Exit(1) from None
         except KeyboardInterrupt:
@@ -171,6 +173,27 @@ def report_command(
     json_path, md_path = write_report(build_report(run_dir, siblings), out or run_dir)
     Console().print(md_path.read_text())
     console.print(f"[bold]report:[/] {md_path} and {json_path}")
+
+
+@app.command("export")
+@guarded
+def export_command(
+    lerobot: Annotated[Path, typer.Option("--lerobot", help="folder to write the LeRobot datasets into (OUT/robot, OUT/human)")],
+    run: Annotated[str, typer.Option("--run", "-r", help="run name under runs/, or 'latest'")] = "latest",
+    profile: ProfileOpt = None,
+    sets: SetOpt = None,
+    runs_dir: RunsDirOpt = None,
+):
+    """A run's ingested episodes as LeRobot datasets (v3.0 layout), one per embodiment, with the
+    feature names of ingest.lerobot_features: `xskill ingest --lerobot OUT/robot` reads one back."""
+    from xskill.data.export import export_lerobot
+
+    pipeline = open_pipeline(profile, run, sets, False, runs_dir)
+    if not (pipeline.run_dir / "ingest" / "episodes.parquet").is_file():
+        raise RunError(f"{pipeline.run_dir}: ingest has no outputs yet (run `xskill ingest` first)")
+    written = export_lerobot(pipeline.run_dir, lerobot, pipeline.profile.ingest.lerobot_features)
+    for embodiment, path in written.items():
+        console.print(f"[bold]{embodiment}:[/] {path}")
 
 
 @app.command("viz")
@@ -278,7 +301,7 @@ def _stage_command(spec: StageSpec):
     command.__name__ = spec.name.replace("-", "_")
     command.__doc__ = f"{spec.help}\n\nRuns only this stage (upstream outputs must exist)."
     if spec.name == "ingest":
-        command.__doc__ += (" Given --teleop or --videos, ingest reads those files only: the simulated"
+        command.__doc__ += (" Given --teleop, --videos or --lerobot, ingest reads those inputs only: the simulated"
                             " collect is switched off (collect.enabled=false), so it works under any profile.")
     return guarded(command)
 

@@ -73,9 +73,22 @@ class TopicMap(Section):
     sim_state: str = "/sim/state"
 
 
+class LeRobotMap(Section):
+    """Which features of a LeRobot dataset are which xskill keys (docs/data-formats.md)."""
+
+    camera: str = Field("observation.images.front", description="the video feature the skill encoder sees")
+    qpos: str = Field("observation.state", description="joint positions (robot datasets)")
+    action: str = "action"
+    qvel: str | None = Field("observation.velocity", description="joint velocities; absent: differences of qpos")
+    sim_state: str | None = Field(None, description="the simulated kitchen's full state, where the data came from it")
+    embodiment: str = Field("robot", description="robot: camera, qpos and action are read; any other: the camera only")
+
+
 class IngestParams(Section):
     teleop: list[str] = Field([], description="extra .mcap files or folders")
     videos: list[str] = Field([], description="extra video files or folders")
+    lerobot: list[str] = Field([], description="LeRobot dataset folders (v2.1 or v3.0 layout)")
+    lerobot_features: LeRobotMap = LeRobotMap()
     video_embodiment: str = "human"
     render_sphere: bool = Field(True, description="re-render sim logs as the sphere agent (human side)")
     max_resolution: int | None = Field(None, ge=16, description="cap on the longer image side while decoding")

@@ -8,19 +8,21 @@ neighbours are ingested.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from xskill.config import CameraParams, IngestParams
+from xskill.config import CameraParams, IngestParams, LeRobotMap
 from xskill.data.frames import Fit, fit_frames, resample_indices, resampled_index, same_rate
 from xskill.engine.executor import ThreadExecutor
 from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.io.episode_store import EpisodeStore
 from xskill.io.files import find_files, sha256_file
-from xskill.io.tables import EpisodeRecord, write_episodes
+from xskill.io.lerobot import LeRobotDataset, LeRobotEpisode, LeRobotError, frame_task_runs, open_dataset
+from xskill.io.tables import NO_TASK, EpisodeRecord, write_episodes
 from xskill.io.teleop_log import TeleopEpisode, TeleopLogError, read_teleop_log
 from xskill.io.video import VIDEO_SUFFIXES, VideoError, fit_max_side, read_video, write_video
 
@@ -161,6 +163,80 @@ def load_video(job: tuple[Path, IngestParams]) -> LoadedEpisode:
     return LoadedEpisode({"image": video.frames, "timestamp": video.timestamps_s}, record)
 
 
+def lerobot_record(dataset: LeRobotDataset, episode: LeRobotEpisode, embodiment: str, tasks: list[str],
+                   ends: list[int], size: tuple[int, int]) -> EpisodeRecord:
+    return EpisodeRecord(
+        id=f"{dataset.root.name}-{episode.index:06d}",
+        embodiment=embodiment,
+        index=-1,
+        source=str(LeRobotJob(dataset, episode)),
+        source_sha256=dataset_file_hash(episode.data_file),
+        fps=dataset.fps,
+        length=episode.length,
+        tasks=tasks,
+        task_ends=ends,
+        split=episode.split,
+        source_fps=dataset.fps,
+        source_height=size[0],
+        source_width=size[1],
+    )
+
+
+@functools.lru_cache(maxsize=64)
+def dataset_file_hash(path: Path) -> str:
+    """In v3.0 many episodes share a data file: hash it once."""
+    return sha256_file(path)
+
+
+def check_lerobot_features(dataset: LeRobotDataset, names: LeRobotMap) -> None:
+    """The mapped features exist with the right kind, or the dataset is refused naming them."""
+    where = dataset.root / "meta/info.json"
+    if names.camera not in dataset.video_keys:
+        raise LeRobotError(f"{where}: no video feature '{names.camera}' (ingest.lerobot_features.camera); "
+                           f"its videos: {', '.join(dataset.video_keys) or 'none'}")
+    if names.embodiment == ROBOT:
+        for key in ("qpos", "action"):
+            if getattr(names, key) not in dataset.features:
+                raise LeRobotError(f"{where}: no feature '{getattr(names, key)}' (ingest.lerobot_features.{key}); "
+                                   f"its features: {', '.join(dataset.features)} (videos of people: set "
+                                   "ingest.lerobot_features.embodiment=human)")
+
+
+@dataclass(frozen=True)
+class LeRobotJob:
+    """One episode of a LeRobot dataset, named like a file in the report."""
+
+    dataset: LeRobotDataset
+    episode: LeRobotEpisode
+
+    def __str__(self) -> str:
+        return f"{self.dataset.root}#episode={self.episode.index}"
+
+
+def load_lerobot(job: tuple[LeRobotJob, IngestParams]) -> LoadedEpisode:
+    (item, params) = job
+    dataset, episode = item.dataset, item.episode
+    names = params.lerobot_features
+    frames = dataset.read_video(episode, names.camera)
+    size = frames.shape[1:3]
+    frames = np.stack([fit_max_side(frame, params.max_resolution) for frame in frames])
+    arrays = {"image": frames, "timestamp": np.arange(episode.length) / dataset.fps}
+    wanted = ["task_index"]
+    if names.embodiment == ROBOT:
+        vectors = {"qpos": names.qpos, "action": names.action}
+        vectors |= {key: getattr(names, key) for key in ("qvel", "sim_state") if getattr(names, key) in dataset.features}
+        columns = dataset.read_columns(episode, [*wanted, *vectors.values()])
+        arrays |= {key: columns[name].astype(np.float64) for key, name in vectors.items()}
+        if "qvel" not in arrays:  # not recorded: the joints' finite differences
+            arrays["qvel"] = np.gradient(arrays["qpos"], 1 / dataset.fps, axis=0) if episode.length > 1 else np.zeros_like(arrays["qpos"])
+    else:
+        columns = dataset.read_columns(episode, wanted)
+    tasks, ends = frame_task_runs(columns["task_index"], dataset.task_names)
+    labelled = [(t, e) for t, e in zip(tasks, ends, strict=True) if t != NO_TASK]
+    record = lerobot_record(dataset, episode, names.embodiment, [t for t, _ in labelled], [e for _, e in labelled], size)
+    return LoadedEpisode(arrays, record)
+
+
 # Ingested stores are read whole episodes at a time (by augment, viz, evaluation prompts), so they
 # take longer chunks than the training stores' random windows want: half the chunk files to write.
 INGEST_CHUNK_FRAMES = 64
@@ -228,6 +304,21 @@ def teleop_sources(ctx: StageContext) -> list[Path]:
     return find_files(paths, {".mcap"})
 
 
+def lerobot_episodes(params: IngestParams, reject) -> list[LeRobotJob]:
+    """Every episode of the profile's LeRobot datasets; a dataset that cannot be opened, or lacks
+    the mapped features, is rejected whole."""
+    episodes = []
+    for root in map(Path, params.lerobot):
+        try:
+            dataset = open_dataset(root)
+            check_lerobot_features(dataset, params.lerobot_features)
+        except (LeRobotError, OSError) as exc:
+            reject(root, exc)
+            continue
+        episodes += [LeRobotJob(dataset, episode) for episode in dataset.episodes]
+    return episodes
+
+
 def run(ctx: StageContext) -> dict:
     params = ctx.profile.ingest
     try:
@@ -235,13 +326,13 @@ def run(ctx: StageContext) -> dict:
         videos = find_files(params.videos, VIDEO_SUFFIXES)
     except FileNotFoundError as exc:
         raise StageFailed(f"ingest: {exc}") from None
-    if not logs and not videos:
-        raise StageFailed("ingest: no inputs; give --teleop/--videos or set ingest.teleop / ingest.videos")
+    if not logs and not videos and not params.lerobot:
+        raise StageFailed("ingest: no inputs; give --teleop/--videos/--lerobot or set ingest.teleop / ingest.videos / ingest.lerobot")
 
     rejected: dict[str, str] = {}
 
     def reject(path: Path, error: BaseException) -> None:
-        if not isinstance(error, TeleopLogError | VideoError | ValueError | OSError):
+        if not isinstance(error, TeleopLogError | VideoError | LeRobotError | ValueError | OSError):
             raise error  # a bug, not bad input: fail loudly with the traceback
         rejected[str(path)] = str(error)
         ctx.console.print(f"[red]rejected[/] {error}")
@@ -274,6 +365,7 @@ def run(ctx: StageContext) -> dict:
             elif result is not None:
                 sphere_videos[str(path)] = result
     ingest(load_teleop, [p for p in logs if str(p) not in rejected], "teleop logs")
+    ingest(load_lerobot, lerobot_episodes(params, reject), "LeRobot episodes")
     # A log rejected in either pass loses both of its embodiments.
     renders = [video for log, video in sphere_videos.items() if log not in rejected]
     ingest(load_video, renders + videos, "videos")

@@ -5,6 +5,7 @@ import json
 import time
 
 import pyarrow.parquet as pq
+import pytest
 from typer.testing import CliRunner
 
 from xskill.cli import app
@@ -16,11 +17,19 @@ from xskill.io.tables import read_episodes
 runner = CliRunner()
 
 
-def test_tiny_profile_end_to_end(tmp_path):
-    args = ["run", "--profile", "tiny", "--runs-dir", str(tmp_path)]
-    result = runner.invoke(app, args, catch_exceptions=False)
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """One run of the whole tiny profile for this module's tests."""
+    runs = tmp_path_factory.mktemp("runs")
+    result = runner.invoke(app, ["run", "--profile", "tiny", "--runs-dir", str(runs)], catch_exceptions=False)
     assert result.exit_code == 0, result.output
-    run = tmp_path / "tiny"
+    return runs / "tiny", result
+
+
+def test_tiny_profile_end_to_end(tiny_run):
+    run, result = tiny_run
+    tmp_path = run.parent
+    args = ["run", "--profile", "tiny", "--runs-dir", str(tmp_path)]
     lock = read_lock(run)
     assert set(lock["stages"]) == set(load_stages())  # every stage ran and committed
 
@@ -63,3 +72,20 @@ def test_tiny_profile_end_to_end(tmp_path):
     again = runner.invoke(app, args, catch_exceptions=False)
     assert again.exit_code == 0 and again.output.count("skipped, up to date") == len(load_stages())
     assert time.time() - started < 10
+
+
+def test_evaluate_on_ray_gives_the_same_rollouts(tiny_run):
+    """The evaluate stage on a local Ray instance (engine.executor=ray): rollout for rollout what
+    the local process pool gave, with the same seeds."""
+    ray = pytest.importorskip("ray", reason="the Ray executor is an optional extra: pip install -e '.[ray]'")
+    run, _ = tiny_run
+    local = pq.read_table(run / "evaluate" / "rollouts.parquet").to_pylist()
+    result = runner.invoke(app, ["evaluate", "--run", "tiny", "--runs-dir", str(run.parent), "--set", "engine.executor=ray",
+                                 "--set", "eval.rollouts=1"], catch_exceptions=False)
+    ray.shutdown()
+    assert result.exit_code == 0, result.output
+    on_ray = pq.read_table(run / "evaluate" / "rollouts.parquet").to_pylist()
+    first_seed = min(row["seed"] for row in local)
+    keys = ("condition", "prompt_id", "seed", "completed", "completion_steps", "score")
+    expected = [{k: row[k] for k in keys} for row in local if row["seed"] == first_seed]
+    assert [{k: row[k] for k in keys} for row in on_ray] == expected and expected

@@ -29,7 +29,11 @@ class Section(BaseModel):
 
 
 class EngineParams(Section):
-    workers: int = Field(2, ge=1, description="processes for per-episode work")
+    workers: int = Field(2, ge=1, description="processes for per-episode work (CPUs of a local Ray)")
+    executor: Literal["local", "threads", "ray"] = Field(
+        "local", description="where per-episode work runs: local processes, threads, or Ray tasks (pip install -e '.[ray]')"
+    )
+    ray_address: str | None = Field(None, description="a Ray cluster's address, e.g. ray://head:10001 (None: start a local Ray)")
     device: Literal["auto", "cpu", "cuda"] = "auto"
 
 

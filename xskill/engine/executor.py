@@ -1,5 +1,5 @@
-"""Per-episode work goes through one interface, so another engine (Ray, a cluster) can replace the
-local process pool without touching any stage.
+"""Per-episode work goes through one interface, so another engine replaces the local process pool
+without touching any stage: `engine.executor` is local (processes), threads, or ray (a cluster).
 
 `map(fn, items)` yields `(item, result)` pairs in input order, where `result` is the function's
 return value or the exception it raised: one bad episode never takes its neighbours down.
@@ -116,6 +116,65 @@ class ThreadExecutor(_OrderedExecutor):
 
     def _pool(self) -> ThreadPoolExecutor:
         return ThreadPoolExecutor(self.workers)
+
+
+class RayExecutor(_OrderedExecutor):
+    """Tasks on Ray: the cluster at `address`, or a local Ray instance with `workers` CPUs started
+    on first use. Each task takes one CPU; arguments and results go through Ray's object store
+    (big arrays are returned once per task, never per frame), and a task's exception comes back as
+    its original type, so a stage reports the slot, file or rollout that failed."""
+
+    def __init__(self, workers: int = 1, address: str | None = None, show_progress: bool = True):
+        super().__init__(workers, show_progress)
+        self.address = address
+
+    def _results(self, fn, items):
+        import ray
+
+        if not ray.is_initialized():
+            # A local instance only sees the CPUs we give it; a cluster brings its own.
+            local = {"num_cpus": self.workers} if self.address is None else {}
+            if self.address is None:
+                # Ray nices its workers to 15, which starves them beside any other busy process (a
+                # collect took 10x as long here); a local pool's workers run at normal priority.
+                os.environ.setdefault("RAY_worker_niceness", "0")
+            ray.init(address=self.address, include_dashboard=False, log_to_driver=False, configure_logging=False,
+                     runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", **_forwarded_env()}}, **local)
+        task = ray.remote(num_cpus=1)(_call_in_worker)
+        width = self.workers if self.address is None else max(self.workers, int(ray.cluster_resources().get("CPU", 1)))
+        in_flight: deque = deque()
+        queue = iter(items)
+        while True:
+            while len(in_flight) < 2 * width and (item := next(queue, _END)) is not _END:
+                in_flight.append((item, task.remote(fn, item)))
+            if not in_flight:
+                return
+            item, ref = in_flight.popleft()
+            try:
+                yield item, ray.get(ref)
+            except ray.exceptions.RayTaskError as exc:
+                yield item, exc.as_instanceof_cause()
+            except ray.exceptions.RayError as exc:  # a worker died, the cluster went away
+                yield item, exc
+
+
+def _forwarded_env() -> dict[str, str]:
+    """What a worker must share with this process (rendering backend, where runs live)."""
+    return {k: os.environ[k] for k in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "XSKILL_RUNS") if k in os.environ}
+
+
+def _call_in_worker(fn, item):
+    _init_worker()
+    return fn(item)
+
+
+def make_executor(engine, show_progress: bool = True) -> Executor:
+    """The executor a profile's `engine` section names."""
+    if engine.executor == "ray":
+        return RayExecutor(engine.workers, engine.ray_address, show_progress)
+    if engine.executor == "threads":
+        return ThreadExecutor(engine.workers, show_progress)
+    return LocalExecutor(engine.workers, show_progress)
 
 
 _END = object()

@@ -18,7 +18,7 @@ from typing import Any
 from rich.console import Console
 
 from xskill.config import Profile
-from xskill.engine.executor import Executor, LocalExecutor
+from xskill.engine.executor import Executor, make_executor
 from xskill.engine.fingerprint import Components, HashCache, code_hash, input_hashes, param_values
 from xskill.engine.runs import read_lock, write_lock
 from xskill.engine.stages import StageSpec, load_stages
@@ -69,7 +69,7 @@ class Pipeline:
         self.profile = profile
         self.stages = stages or load_stages()
         self.console = console or Console()
-        self.executor = executor or LocalExecutor(profile.engine.workers)
+        self.executor = executor or make_executor(profile.engine, show_progress=not self.console.quiet)
         self.verbose = verbose
         self.hashes = HashCache(self.run_dir.parent / ".hash-cache.json")
         self._components: dict[str, Components | None] = {}

@@ -22,6 +22,7 @@ class Contents:
     episodes: dict[str, list[str]] = field(default_factory=dict)  # episode id -> embodiments shown
     rollouts: dict[str, bool] = field(default_factory=dict)  # rollout id -> has its prompt video
     training: dict[str, list[str]] = field(default_factory=dict)  # stage -> metrics
+    training_steps: dict[str, tuple[int, int]] = field(default_factory=dict)  # stage -> (first, last) step
     fps: float | None = None  # playback rate of the `frame` timeline: the episodes' own
 
 
@@ -32,7 +33,7 @@ def build_blueprint(contents: Contents) -> rrb.Blueprint:
     tabs += [episode_tab(i, embodiments, contents.skill_space) for i, embodiments in contents.episodes.items()]
     tabs += [rollout_tab(i, has_prompt, contents.skill_space) for i, has_prompt in contents.rollouts.items()]
     if contents.training:  # on both timelines (see viz/training.py)
-        tabs.append(rrb.Grid(*training_views(contents.training), name="Training"))
+        tabs.append(rrb.Grid(*training_views(contents.training, contents.training_steps), name="Training"))
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=0),
         rrb.BlueprintPanel(state="collapsed"),
@@ -92,6 +93,13 @@ def rollout_tab(rollout_id: str, has_prompt: bool, with_skill_space: bool) -> rr
     return rrb.Vertical(rrb.Horizontal(*top), rrb.Horizontal(*series), bottom, row_shares=[3, 2, 1], name=f"Rollout {rollout_id}")
 
 
-def training_views(curves: dict[str, list[str]]) -> list[rrb.TimeSeriesView]:
-    return [rrb.TimeSeriesView(name=f"{stage} {metric}", origin=training.metric_entity(stage, metric))
-            for stage, metrics in curves.items() for metric in metrics]
+def training_views(curves: dict[str, list[str]], steps: dict[str, tuple[int, int]]) -> list[rrb.TimeSeriesView]:
+    """Each plot shows its stage's whole run of steps: not the viewer's default, a window that
+    follows the time cursor, nor a range linked to the other stages' (1000 skill steps, 5000 policy)."""
+    views = []
+    for stage, metrics in curves.items():
+        first, last = steps[stage]
+        span = rrb.TimeRange(start=rrb.TimeRangeBoundary.absolute(seq=first), end=rrb.TimeRangeBoundary.absolute(seq=last))
+        views += [rrb.TimeSeriesView(name=f"{stage} {metric}", origin=training.metric_entity(stage, metric),
+                                     axis_x=rrb.TimeAxis(link="Independent", view_range=span)) for metric in metrics]
+    return views

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import pyarrow.compute as pc
 import rerun as rr
 
 from xskill.engine.executor import progress_bar
@@ -22,7 +23,7 @@ from xskill.viz.episodes import choose_episodes, log_episode
 from xskill.viz.rollouts import choose_rollouts, log_rollout, log_summary
 from xskill.viz.run_outputs import STAGES_WITH_CURVES, MissingOutput, RunOutputs
 from xskill.viz.skill_space import load_skill_space, log_skill_space
-from xskill.viz.training import curve_metrics, log_curves
+from xskill.viz.training import STEP, curve_metrics, log_curves
 
 VIEWS = ("embeddings", "episodes", "rollouts", "training")
 APPLICATION_ID = "xskill"
@@ -128,5 +129,7 @@ def plan(outputs: RunOutputs, views: list[str], episode_ids: list[str] | None, w
             if missing:
                 warn(f"training: no curves yet from {', '.join(missing)}")
             contents.training = {stage: curve_metrics(table) for stage, table in curves.items()}
+            contents.training_steps = {stage: (int(pc.min(table[STEP]).as_py()), int(pc.max(table[STEP]).as_py()))
+                                       for stage, table in curves.items()}
             jobs += [(f"{stage} curves", log_curves, (stage, table)) for stage, table in curves.items()]
     return contents, jobs

@@ -35,9 +35,14 @@ def log_curves(rec: rr.RecordingStream, stage: str, table: pa.Table) -> None:
     text = [f.name for f in table.schema if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)]
     steps = table[STEP].to_numpy()
     counters = {c: _as_float(table[c]) for c in COUNTERS if c in table.column_names}
-    groups = [tuple(row) for row in zip(*(table[c].to_pylist() for c in text), strict=True)] if text else [()] * len(steps)
+    row_groups = [tuple(v for v in row if v is not None) for row in zip(*(table[c].to_pylist() for c in text), strict=True)] \
+        if text else [()] * len(steps)
     for metric in curve_metrics(table):
         values = _as_float(table[metric])
+        # Split by group only where the metric has values in two or more (skill-embed's losses per
+        # embodiment, not its alignment checks, which land on whichever batch's row is next).
+        split = len({g for g, v in zip(row_groups, values, strict=True) if g and np.isfinite(v)}) > 1
+        groups = row_groups if split else [()] * len(steps)
         for group in dict.fromkeys(groups):
             keep = np.array([g == group for g in groups]) & np.isfinite(values)
             if not keep.any():

@@ -34,6 +34,7 @@ class EngineParams(Section):
         "local", description="where per-episode work runs: local processes, threads, or Ray tasks (pip install -e '.[ray]')"
     )
     ray_address: str | None = Field(None, description="a Ray cluster's address, e.g. ray://head:10001 (None: start a local Ray)")
+    processes: int = Field(1, ge=1, description="data-parallel training processes on this machine (gloo on CPU, NCCL: one GPU each)")
     device: Literal["auto", "cpu", "cuda"] = "auto"
 
 

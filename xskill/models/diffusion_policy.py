@@ -115,15 +115,18 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         action: torch.Tensor,
         z: torch.Tensor,
         generator: torch.Generator | None = None,
+        rows: slice = slice(None),
     ) -> torch.Tensor:
         """obs (B, To, ...), action (B, pred_horizon, A) unnormalised, z (B, D) -> scalar MSE on the
-        noise or on the clean chunk (`prediction`)."""
+        noise or on the clean chunk (`prediction`), over `rows` of the batch only (a data-parallel
+        rank's share; the random draws are the whole batch's either way)."""
+        batch, horizon = action.shape[:2]
+        device = action.device
+        noise = torch.randn((batch, horizon, self.action_dim), generator=generator, device=device)[rows]
+        timesteps = torch.randint(0, self.params.train_timesteps, (batch,), generator=generator, device=device)[rows]
+        obs, action, z = {k: v[rows] for k, v in obs.items()}, action[rows], z[rows]
         cond = self.condition(obs, z)
         clean = self.action_normalizer.normalize(self.model_actions(obs, action.float()))
-        noise = torch.randn(clean.shape, generator=generator, device=clean.device)
-        timesteps = torch.randint(
-            0, self.params.train_timesteps, (clean.shape[0],), generator=generator, device=clean.device
-        )
         noisy = self.noise_scheduler.add_noise(clean, noise, timesteps)
         target = noise if self.params.prediction == "epsilon" else clean
         return F.mse_loss(self.model(noisy, timesteps, cond), target)

@@ -9,6 +9,7 @@ equal-partition constraint pushes both embodiments onto the same shared prototyp
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 import torch.nn.functional as F
@@ -36,8 +37,12 @@ class Prototypes(nn.Module):
         return self.layer(F.normalize(z, dim=-1))
 
 
+# Concatenates a tensor over data-parallel ranks (train/distributed.py, Ranks.gather_cat).
+Gather = Callable[[torch.Tensor], torch.Tensor]
+
+
 @torch.no_grad()
-def sinkhorn(scores: torch.Tensor, eps: float, iters: int) -> torch.Tensor:
+def sinkhorn(scores: torch.Tensor, eps: float, iters: int, gather: Gather | None = None) -> torch.Tensor:
     """(B, K) scores -> (B, K) float32 soft assignments Q.
 
     Q starts as exp(scores / eps) and is alternately rescaled so that each prototype (column)
@@ -46,11 +51,18 @@ def sinkhorn(scores: torch.Tensor, eps: float, iters: int) -> torch.Tensor:
     approached with each iteration and holds exactly only at convergence (3 iterations, the
     paper's setting, get it roughly). Everything runs in float32 in the log domain
     (logsumexp), so scores / eps of any size and half-precision inputs stay finite.
+
+    With `gather`, each rank holds some rows of one batch: a column's mass is summed over every
+    rank's rows (SwAV's distributed Sinkhorn), so the result is the one-process result's rows.
     """
-    batch, count = scores.shape
+    count = scores.shape[1]
     log_q = scores.float() / eps
+    batch = len(scores) if gather is None else int(gather(torch.tensor([len(scores)], device=scores.device)).sum())
     for _ in range(iters):
-        log_q = log_q - torch.logsumexp(log_q, dim=0, keepdim=True) - math.log(count)
+        column = torch.logsumexp(log_q, dim=0, keepdim=True)
+        if gather is not None:
+            column = torch.logsumexp(gather(column), dim=0, keepdim=True)
+        log_q = log_q - column - math.log(count)
         log_q = log_q - torch.logsumexp(log_q, dim=1, keepdim=True) - math.log(batch)
     return torch.exp(log_q + math.log(batch))
 
@@ -60,9 +72,9 @@ def _cross_entropy(targets: torch.Tensor, scores: torch.Tensor, temperature: flo
 
 
 def swapped_prediction_loss(
-    scores_1: torch.Tensor, scores_2: torch.Tensor, eps: float, iters: int, temperature: float
+    scores_1: torch.Tensor, scores_2: torch.Tensor, eps: float, iters: int, temperature: float, gather: Gather | None = None
 ) -> torch.Tensor:
     """0.5 * (CE(q2, softmax(s1 / T)) + CE(q1, softmax(s2 / T))); Q is a target, never a gradient path."""
-    q_1 = sinkhorn(scores_1.detach(), eps, iters)
-    q_2 = sinkhorn(scores_2.detach(), eps, iters)
+    q_1 = sinkhorn(scores_1.detach(), eps, iters, gather)
+    q_2 = sinkhorn(scores_2.detach(), eps, iters, gather)
     return 0.5 * (_cross_entropy(q_2, scores_1, temperature) + _cross_entropy(q_1, scores_2, temperature))

@@ -6,14 +6,19 @@ order during training go into the curves."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
+
 import numpy as np
 
+from xskill.config import PolicyParams, Profile
 from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.eval.rollout import NoSkill, ObservationSpec, TaskSkill, TrackedPromptSkill, rollout_scores
 from xskill.io.tables import EpisodeRecord, subtask_labels
 from xskill.stages.inputs import robot_episodes, task_vocabulary
 from xskill.train.checkpoint import pick_device
+from xskill.train.distributed import current_ranks, run_ranks
 from xskill.train.policy import Check, save_policy, train_policy
 
 
@@ -35,31 +40,48 @@ def with_condition(records: list[EpisodeRecord], episodes: list[dict], condition
     return out, tasks
 
 
-def closed_loop_check(ctx: StageContext) -> Check:
+@dataclass
+class ClosedLoopCheck:
     """Rollouts of the first held-out prompt order with the policy's own skill source (the robot
-    prompt's tracked z for a z-conditioned policy: SAT is trained beside, not before, this stage)."""
-    from xskill.sim.kitchen import KitchenEnv
+    prompt's tracked z for a z-conditioned policy: SAT is trained beside, not before, this stage).
+    Plain data until called, so a training process of its own can take it."""
 
-    profile = ctx.profile
-    prompt_records, prompt_episodes = robot_episodes(ctx, profile.policy.obs, split="prompt")
-    if not prompt_records:
-        raise StageFailed("policy-train: policy.eval_every needs a prompt demonstration (split 'prompt')")
-    prompt, prompt_episode = prompt_records[0], prompt_episodes[0]
-    env = KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
-                     max_steps=profile.eval.max_steps)
-    spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
-    seeds = [profile.eval.seed + r for r in range(profile.policy.eval_rollouts)]
+    profile: Profile
+    prompted: list[str]
+    prompt_episode: dict
+    _env: object = None
 
-    def check(policy) -> dict[str, float]:
+    def __call__(self, policy) -> dict[str, float]:
+        from xskill.sim.kitchen import KitchenEnv
+
+        profile = self.profile
+        if self._env is None:
+            self._env = KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
+                                   max_steps=profile.eval.max_steps)
         if profile.policy.condition == "task":
-            skill = TaskSkill(policy, prompt.tasks)
+            skill = TaskSkill(policy, self.prompted)
         elif profile.policy.condition == "none":
             skill = NoSkill()
         else:
-            skill = TrackedPromptSkill(policy, prompt_episode["obs"], prompt_episode["z"])
-        return rollout_scores(env, policy, skill, spec, seeds, profile.eval.max_steps, prompt.tasks)
+            skill = TrackedPromptSkill(policy, self.prompt_episode["obs"], self.prompt_episode["z"])
+        spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
+        seeds = [profile.eval.seed + r for r in range(profile.policy.eval_rollouts)]
+        return rollout_scores(self._env, policy, skill, spec, seeds, profile.eval.max_steps, self.prompted)
 
-    return check
+
+def closed_loop_check(ctx: StageContext) -> ClosedLoopCheck:
+    prompt_records, prompt_episodes = robot_episodes(ctx, ctx.profile.policy.obs, split="prompt")
+    if not prompt_records:
+        raise StageFailed("policy-train: policy.eval_every needs a prompt demonstration (split 'prompt')")
+    return ClosedLoopCheck(ctx.profile, list(prompt_records[0].tasks), prompt_episodes[0])
+
+
+def train_on_rank(episodes: list[dict], params: PolicyParams, workdir: Path, device: str, seed: int,
+                  tasks: list[str], check: Check | None) -> None:
+    """One data-parallel process: trains into `workdir`'s checkpoint (rank 0 writes it)."""
+    ranks = current_ranks()
+    device = f"cuda:{ranks.rank}" if device == "cuda" else device
+    train_policy(episodes, params, workdir, device, seed, tasks=tasks, check=check if ranks.main else None)
 
 
 def run(ctx: StageContext) -> dict:
@@ -69,8 +91,13 @@ def run(ctx: StageContext) -> dict:
         raise StageFailed("policy-train: no robot training episodes")
     episodes, tasks = with_condition(records, episodes, profile.policy.condition)
     check = closed_loop_check(ctx) if profile.policy.eval_every else None
-    with progress_bar() as bar:
-        policy, curves = train_policy(episodes, profile.policy, ctx.work, pick_device(profile.engine.device), profile.seed,
+    device = pick_device(profile.engine.device)
+    if profile.engine.processes > 1:
+        ctx.console.print(f"policy-train: {profile.engine.processes} data-parallel processes")
+        run_ranks(train_on_rank, profile.engine.processes, device.type, episodes, profile.policy, ctx.work, device.type,
+                  profile.seed, tasks, check)
+    with progress_bar() as bar:  # after a data-parallel run: resumes its finished checkpoint at once
+        policy, curves = train_policy(episodes, profile.policy, ctx.work, device, profile.seed,
                                       training_progress(bar, "policy-train"), tasks=tasks, check=check)
     save_policy(ctx.out / "policy.pt", policy)
     curves.write(ctx.out / "curves.parquet")

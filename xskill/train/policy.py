@@ -13,6 +13,9 @@ returned is the EMA copy, the one to evaluate.
 Low-dim observations get N(0, obs_noise) in training, the noise evaluation adds. With
 `eval_every`, the caller's `check(policy)` runs closed-loop rollouts of the EMA policy every
 that many steps; its numbers join the curve, so a run shows when the policy starts to work.
+
+Run in a process group (train/distributed.py), each rank computes its share of every batch and
+the gradients are summed: the same steps as one process. Rank 0 checks, reports and saves.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from xskill.data.windows import Episode, PolicyWindows, add_observation_noise, s
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
 from xskill.train.checkpoint import GeneratorState, TrainingCheckpoint, load_checkpoint, save_checkpoint
 from xskill.train.curves import CurveLog, Progress
+from xskill.train.distributed import current_ranks
 
 CHECKPOINT_NAME = "checkpoint.pt"
 # A closed-loop check of a policy: rollouts -> {metric: value} (e.g. score, full_success).
@@ -71,6 +75,7 @@ def train_policy(
         "model": policy, "ema": ema, "optimizer": optimizer, "lr_schedule": lr_schedule,
         "noise_generator": GeneratorState(noise_generator),
     })
+    ranks = current_ranks()
     step, rows = checkpoint.resume()
     ema.to(device)
     curve = CurveLog(rows)
@@ -79,7 +84,8 @@ def train_policy(
     train_seconds = float(curve.rows[-1]["train_s"]) if curve.rows else 0.0
 
     def save() -> None:
-        checkpoint.save(step, curve.state())
+        if ranks.main:
+            checkpoint.save(step, curve.state())
 
     for epoch in range(step // steps_per_epoch, params.epochs):
         batches = shuffled_batches(len(windows), params.batch, np.random.default_rng([seed, epoch]))
@@ -87,9 +93,12 @@ def train_policy(
             started = time.perf_counter()
             batch = to_torch(windows.batch(indices), device)
             obs = add_observation_noise(batch["obs"], params.obs_noise, noise_generator)
-            loss = policy.compute_loss(obs, batch["action"], batch["z"], generator=noise_generator)
+            share = ranks.share(len(indices))  # all rows on one process
+            loss = policy.compute_loss(obs, batch["action"], batch["z"], generator=noise_generator, rows=share)
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            (loss * ranks.weight(len(indices))).backward()
+            ranks.sum_gradients(policy.parameters())
+            loss = ranks.sum_(loss.detach() * ranks.weight(len(indices)))
             lr = optimizer.param_groups[0]["lr"]
             optimizer.step()
             lr_schedule.step()
@@ -97,10 +106,10 @@ def train_policy(
             step += 1
             train_seconds += time.perf_counter() - started
             metrics = {}
-            if check is not None and params.eval_every and (step % params.eval_every == 0 or step == total_steps):
+            if check is not None and ranks.main and params.eval_every and (step % params.eval_every == 0 or step == total_steps):
                 metrics = {f"closed_loop_{k}": v for k, v in check(ema_copy(policy, ema)).items()}
             curve.add(step, epoch=epoch, loss=loss.item(), lr=lr, train_s=train_seconds, **metrics)
-            if progress is not None:
+            if progress is not None and ranks.main:
                 progress(step, total_steps, curve.rows[-1])
             if step % params.checkpoint_every == 0:
                 save()

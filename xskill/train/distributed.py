@@ -1,0 +1,104 @@
+"""Data-parallel training on several processes: `engine.processes` ranks on this machine, gloo on
+CPU, NCCL on CUDA (one GPU per rank).
+
+Every rank holds the same model, optimizer and random generators (same seed, same steps). For a
+step, every rank assembles the same global batch and draws its random numbers (diffusion noise,
+observation noise), then computes the loss on its own contiguous share of the rows only; each
+share's loss is weighted by its share of the batch, and the gradients are summed over ranks. So
+the update is the one-process update on the global batch (up to float summation order), the
+models never drift apart, and a resumed run continues exactly. Rank 0 alone writes checkpoints,
+runs closed-loop checks and reports progress.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+
+
+@dataclass(frozen=True)
+class Ranks:
+    """This process's place among the training processes (rank 0 of 1 without distribution)."""
+
+    rank: int = 0
+    world: int = 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def share(self, batch: int) -> slice:
+        """This rank's contiguous rows of a global batch (sizes differ by at most one)."""
+        base, extra = divmod(batch, self.world)
+        start = self.rank * base + min(self.rank, extra)
+        return slice(start, start + base + (self.rank < extra))
+
+    def weight(self, batch: int) -> float:
+        """This rank's share of the global batch: share-mean losses times it sum to the batch mean."""
+        rows = self.share(batch)
+        return (rows.stop - rows.start) / batch
+
+    def sum_(self, tensor: torch.Tensor) -> torch.Tensor:
+        """Sums `tensor` over the ranks, in place."""
+        if self.world > 1:
+            dist.all_reduce(tensor)
+        return tensor
+
+    def sum_gradients(self, parameters: Iterable[torch.nn.Parameter]) -> None:
+        """The global batch's gradient on every rank (each rank's was weighted by its share)."""
+        if self.world == 1:
+            return
+        grads = [p.grad for p in parameters if p.grad is not None]
+        flat = torch.cat([g.reshape(-1) for g in grads])  # one all-reduce instead of one per tensor
+        dist.all_reduce(flat)
+        offset = 0
+        for g in grads:
+            g.copy_(flat[offset : offset + g.numel()].view_as(g))
+            offset += g.numel()
+
+    def gather_cat(self, tensor: torch.Tensor) -> torch.Tensor:
+        """Every rank's `tensor`, concatenated along dim 0 in rank order (no gradient)."""
+        if self.world == 1:
+            return tensor
+        parts = [torch.empty_like(tensor) for _ in range(self.world)]
+        dist.all_gather(parts, tensor.contiguous())
+        return torch.cat(parts)
+
+
+def current_ranks() -> Ranks:
+    if dist.is_available() and dist.is_initialized():
+        return Ranks(dist.get_rank(), dist.get_world_size())
+    return Ranks()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rank_main(rank: int, world: int, port: int, device: str, fn: Callable, args: tuple) -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    torch.set_num_threads(max(1, torch.get_num_threads() // world))
+    backend = "nccl" if device.startswith("cuda") else "gloo"
+    if backend == "nccl":
+        torch.cuda.set_device(rank)
+    dist.init_process_group(backend, init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
+    try:
+        fn(*args)
+    finally:
+        dist.destroy_process_group()
+
+
+def run_ranks(fn: Callable[..., Any], processes: int, device: str, *args) -> None:
+    """fn(*args) in `processes` fresh processes joined in one process group (rendezvous on
+    127.0.0.1); returns when all finished, raises if any failed. fn must be importable by name."""
+    mp.start_processes(_rank_main, args=(processes, _free_port(), device, fn, args), nprocs=processes,
+                       join=True, start_method="spawn")

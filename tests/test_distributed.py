@@ -5,13 +5,14 @@ import numpy as np
 import pytest
 import torch
 from test_policy_training import smooth_episode
+from test_sat_training import sat_params, two_skill_episodes
 
 from xskill.config import PolicyParams
 from xskill.models.prototypes import sinkhorn
-from xskill.stages.policy_train import train_on_rank
 from xskill.train.checkpoint import load_checkpoint
-from xskill.train.distributed import Ranks, current_ranks, run_ranks
+from xskill.train.distributed import Ranks, current_ranks, run_ranks, train_data_parallel
 from xskill.train.policy import train_policy
+from xskill.train.sat import train_sat
 
 # Summation order differs between one and two processes; over a few steps that stays at float32
 # rounding: 1e-4 relative is far below what a wrong share, weight or missing all-reduce gives.
@@ -26,18 +27,31 @@ def test_shares_cover_a_batch_once():
         assert sum(Ranks(r, 3).weight(batch) for r in range(3)) == pytest.approx(1.0)
 
 
+def _one_and_two_processes(tmp_path, train, *args, **kwargs):
+    """The curves of `train` on one process and on two, at the same global batch. Each step's loss
+    depends on every earlier update, so equal curves mean equal training. (Weights are not
+    compared one by one: a parameter without effect, such as attention's key bias, has a gradient
+    of rounding noise only, which Adam turns into steps of full size in either run.)"""
+    cpu = torch.device("cpu")
+    one = train_data_parallel(1, cpu, train, *args, tmp_path / "one", **kwargs)
+    two = train_data_parallel(2, cpu, train, *args, tmp_path / "two", **kwargs)
+    assert load_checkpoint(tmp_path / "two" / "checkpoint.pt")["step"] == one[1].rows[-1]["step"]
+    return one[1], two[1]
+
+
 def test_two_processes_train_the_policy_as_one(tmp_path):
     params = PolicyParams(obs="state", down_dims=(16, 32), pred_horizon=8, action_horizon=4, train_timesteps=20,
                           lr=1e-3, warmup_steps=2, batch=13, epochs=3, checkpoint_every=10_000, obs_noise=0.01)
-    episodes = [smooth_episode(20), smooth_episode(26)]
-    _, one = train_policy(episodes, params, tmp_path / "one", "cpu", seed=5)
-    run_ranks(train_on_rank, 2, "cpu", episodes, params, tmp_path / "two", "cpu", 5, [], None)
-    two = load_checkpoint(tmp_path / "two" / "checkpoint.pt")
-    assert [r["step"] for r in two["curve"]] == [r["step"] for r in one.rows] and len(one.rows) >= 9
-    np.testing.assert_allclose([r["loss"] for r in two["curve"]], [r["loss"] for r in one.rows], rtol=TOLERANCE)
-    single = load_checkpoint(tmp_path / "one" / "checkpoint.pt")
-    for name, weight in single["model"].items():  # the same weights at the end
-        np.testing.assert_allclose(two["model"][name].numpy(), weight.numpy(), rtol=TOLERANCE, atol=1e-6, err_msg=name)
+    one, two = _one_and_two_processes(tmp_path, train_policy, [smooth_episode(20), smooth_episode(26)], params, seed=5)
+    assert [r["step"] for r in two.rows] == [r["step"] for r in one.rows] and len(one.rows) >= 9
+    np.testing.assert_allclose([r["loss"] for r in two.rows], [r["loss"] for r in one.rows], rtol=TOLERANCE)
+
+
+def test_two_processes_train_sat_as_one(tmp_path):
+    params = sat_params(batch=11, epochs=3, obs_noise=0.01)
+    one, two = _one_and_two_processes(tmp_path, train_sat, two_skill_episodes(6)[0], params, seed=2)
+    assert len(one.rows) >= 6 and [r["step"] for r in two.rows] == [r["step"] for r in one.rows]
+    np.testing.assert_allclose([r["loss"] for r in two.rows], [r["loss"] for r in one.rows], rtol=TOLERANCE)
 
 
 def _sinkhorn_on_rank(scores: torch.Tensor, out: str) -> None:

@@ -7,19 +7,18 @@ order during training go into the curves."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from xskill.config import PolicyParams, Profile
+from xskill.config import Profile
 from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.eval.rollout import NoSkill, ObservationSpec, TaskSkill, TrackedPromptSkill, rollout_scores
 from xskill.io.tables import EpisodeRecord, subtask_labels
 from xskill.stages.inputs import robot_episodes, task_vocabulary
 from xskill.train.checkpoint import pick_device
-from xskill.train.distributed import current_ranks, run_ranks
-from xskill.train.policy import Check, save_policy, train_policy
+from xskill.train.distributed import train_data_parallel
+from xskill.train.policy import save_policy, train_policy
 
 
 def with_condition(records: list[EpisodeRecord], episodes: list[dict], condition: str) -> tuple[list[dict], list[str]]:
@@ -76,14 +75,6 @@ def closed_loop_check(ctx: StageContext) -> ClosedLoopCheck:
     return ClosedLoopCheck(ctx.profile, list(prompt_records[0].tasks), prompt_episodes[0])
 
 
-def train_on_rank(episodes: list[dict], params: PolicyParams, workdir: Path, device: str, seed: int,
-                  tasks: list[str], check: Check | None) -> None:
-    """One data-parallel process: trains into `workdir`'s checkpoint (rank 0 writes it)."""
-    ranks = current_ranks()
-    device = f"cuda:{ranks.rank}" if device == "cuda" else device
-    train_policy(episodes, params, workdir, device, seed, tasks=tasks, check=check if ranks.main else None)
-
-
 def run(ctx: StageContext) -> dict:
     profile = ctx.profile
     records, episodes = robot_episodes(ctx, profile.policy.obs)
@@ -91,14 +82,10 @@ def run(ctx: StageContext) -> dict:
         raise StageFailed("policy-train: no robot training episodes")
     episodes, tasks = with_condition(records, episodes, profile.policy.condition)
     check = closed_loop_check(ctx) if profile.policy.eval_every else None
-    device = pick_device(profile.engine.device)
-    if profile.engine.processes > 1:
-        ctx.console.print(f"policy-train: {profile.engine.processes} data-parallel processes")
-        run_ranks(train_on_rank, profile.engine.processes, device.type, episodes, profile.policy, ctx.work, device.type,
-                  profile.seed, tasks, check)
-    with progress_bar() as bar:  # after a data-parallel run: resumes its finished checkpoint at once
-        policy, curves = train_policy(episodes, profile.policy, ctx.work, device, profile.seed,
-                                      training_progress(bar, "policy-train"), tasks=tasks, check=check)
+    with progress_bar() as bar:
+        policy, curves = train_data_parallel(
+            profile.engine.processes, pick_device(profile.engine.device), train_policy, episodes, profile.policy, ctx.work,
+            seed=profile.seed, progress=training_progress(bar, "policy-train"), tasks=tasks, check=check)
     save_policy(ctx.out / "policy.pt", policy)
     curves.write(ctx.out / "curves.parquet")
     last = curves.rows[-1]

@@ -17,6 +17,7 @@ from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.stages.inputs import robot_episodes
 from xskill.train.checkpoint import pick_device
+from xskill.train.distributed import train_data_parallel
 from xskill.train.sat import save_sat, train_sat
 from xskill.train.skill_discovery import load_skill_model
 
@@ -29,8 +30,9 @@ def run(ctx: StageContext) -> dict:
     skill_model = load_skill_model(ctx.upstream("skill-embed") / "model.pt", torch.device("cpu"))
     prototypes = skill_model.prototypes.weight.detach().numpy()
     with progress_bar() as bar:
-        sat, curves, metrics = train_sat(episodes, profile.sat, ctx.work, pick_device(profile.engine.device), profile.seed,
-                                         training_progress(bar, "sat-train"), prototypes=prototypes)
+        sat, curves, metrics = train_data_parallel(
+            profile.engine.processes, pick_device(profile.engine.device), train_sat, episodes, profile.sat, ctx.work,
+            seed=profile.seed, progress=training_progress(bar, "sat-train"), prototypes=prototypes)
     save_sat(ctx.out / "sat.pt", sat)
     curves.write(ctx.out / "curves.parquet")
     (ctx.out / "metrics.json").write_text(json.dumps(metrics, indent=1))

@@ -13,6 +13,8 @@ from typing import Any
 
 import torch
 
+from xskill.train.distributed import current_ranks
+
 
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
     path = Path(path)
@@ -99,5 +101,8 @@ class TrainingCheckpoint:
         return state["step"], state["curve"]
 
     def save(self, step: int, curve_rows: list[dict]) -> None:
+        """Writes the checkpoint; in data-parallel training only rank 0 does (all hold the same state)."""
+        if not current_ranks().main:
+            return
         state = {name: part.state_dict() for name, part in self.parts.items()}
         save_checkpoint(self.path, state | {"config": self.identity, "step": step, "curve": list(curve_rows)})

@@ -45,6 +45,23 @@ class Ranks:
         rows = self.share(batch)
         return (rows.stop - rows.start) / batch
 
+    def backward(self, loss: Callable[[slice], torch.Tensor], batch: int, parameters: Iterable[torch.nn.Parameter]) -> float:
+        """Backpropagates `loss(share)`, the mean loss over this rank's rows of the batch; leaves
+        the global batch's gradient on every rank and returns the global batch's loss. A rank
+        whose share is empty (a last batch smaller than the ranks) adds zero gradients."""
+        parameters = [p for p in parameters if p.requires_grad]
+        share, weight = self.share(batch), self.weight(batch)
+        if weight:
+            local = loss(share)
+            (local * weight).backward()
+            total = local.detach() * weight
+        else:
+            for p in parameters:
+                p.grad = torch.zeros_like(p)
+            total = torch.zeros((), device=parameters[0].device)
+        self.sum_gradients(parameters)
+        return self.sum_(total).item()
+
     def sum_(self, tensor: torch.Tensor) -> torch.Tensor:
         """Sums `tensor` over the ranks, in place."""
         if self.world > 1:
@@ -102,3 +119,18 @@ def run_ranks(fn: Callable[..., Any], processes: int, device: str, *args) -> Non
     127.0.0.1); returns when all finished, raises if any failed. fn must be importable by name."""
     mp.start_processes(_rank_main, args=(processes, _free_port(), device, fn, args), nprocs=processes,
                        join=True, start_method="spawn")
+
+
+def train_data_parallel(processes: int, device: torch.device, train: Callable[..., Any], *args, **kwargs) -> Any:
+    """`train(*args, device=..., **kwargs)`, a resumable training loop: with processes > 1 first on
+    that many ranks (rank 0 writes the checkpoint), then here, where it resumes the finished
+    checkpoint and returns at once; with one process, here only."""
+    if processes > 1:
+        rank_kwargs = {k: v for k, v in kwargs.items() if k != "progress"}  # the live progress bar is here
+        run_ranks(_train_on_rank, processes, device.type, train, args, rank_kwargs, device.type)
+    return train(*args, device=device, **kwargs)
+
+
+def _train_on_rank(train: Callable[..., Any], args: tuple, kwargs: dict, device_type: str) -> None:
+    rank = current_ranks().rank
+    train(*args, device=torch.device(f"cuda:{rank}" if device_type == "cuda" else device_type), **kwargs)

@@ -21,6 +21,7 @@ the gradients are summed: the same steps as one process. Rank 0 checks, reports 
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -84,8 +85,7 @@ def train_policy(
     train_seconds = float(curve.rows[-1]["train_s"]) if curve.rows else 0.0
 
     def save() -> None:
-        if ranks.main:
-            checkpoint.save(step, curve.state())
+        checkpoint.save(step, curve.state())
 
     for epoch in range(step // steps_per_epoch, params.epochs):
         batches = shuffled_batches(len(windows), params.batch, np.random.default_rng([seed, epoch]))
@@ -93,12 +93,10 @@ def train_policy(
             started = time.perf_counter()
             batch = to_torch(windows.batch(indices), device)
             obs = add_observation_noise(batch["obs"], params.obs_noise, noise_generator)
-            share = ranks.share(len(indices))  # all rows on one process
-            loss = policy.compute_loss(obs, batch["action"], batch["z"], generator=noise_generator, rows=share)
             optimizer.zero_grad(set_to_none=True)
-            (loss * ranks.weight(len(indices))).backward()
-            ranks.sum_gradients(policy.parameters())
-            loss = ranks.sum_(loss.detach() * ranks.weight(len(indices)))
+            # every rank draws the whole batch's noise, and computes on its share (one process: all)
+            share_loss = functools.partial(policy.compute_loss, obs, batch["action"], batch["z"], noise_generator)
+            loss = ranks.backward(share_loss, len(indices), policy.parameters())
             lr = optimizer.param_groups[0]["lr"]
             optimizer.step()
             lr_schedule.step()
@@ -108,7 +106,7 @@ def train_policy(
             metrics = {}
             if check is not None and ranks.main and params.eval_every and (step % params.eval_every == 0 or step == total_steps):
                 metrics = {f"closed_loop_{k}": v for k, v in check(ema_copy(policy, ema)).items()}
-            curve.add(step, epoch=epoch, loss=loss.item(), lr=lr, train_s=train_seconds, **metrics)
+            curve.add(step, epoch=epoch, loss=loss, lr=lr, train_s=train_seconds, **metrics)
             if progress is not None and ranks.main:
                 progress(step, total_steps, curve.rows[-1])
             if step % params.checkpoint_every == 0:

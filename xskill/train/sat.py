@@ -9,6 +9,7 @@ split would measure memorisation. Checkpoint and resume work as in the policy lo
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,6 +29,7 @@ from xskill.data.windows import (
 from xskill.models.sat import SkillAlignmentTransformer
 from xskill.train.checkpoint import GeneratorState, TrainingCheckpoint, load_checkpoint, save_checkpoint
 from xskill.train.curves import CurveLog, Progress
+from xskill.train.distributed import current_ranks
 
 CHECKPOINT_NAME = "checkpoint.pt"
 EVAL_BATCH = 256
@@ -69,6 +71,7 @@ def train_sat(
     checkpoint = TrainingCheckpoint(checkpoint_path, sat.config(), {
         "model": sat, "optimizer": optimizer, "noise_generator": GeneratorState(noise_generator),
     })
+    ranks = current_ranks()
     step, rows = checkpoint.resume()
     curve = CurveLog(rows)
     resumed_step = step
@@ -83,13 +86,13 @@ def train_sat(
         for indices in batches[step - epoch * steps_per_epoch :]:  # skips what a resumed run already did
             batch = to_torch(train_set.batch(indices, skill_tokens), device)
             obs = add_observation_noise(batch["obs"], params.obs_noise, noise_generator)
-            loss = F.mse_loss(sat(obs, batch["skill_tokens"]), batch["z"])
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            share_loss = functools.partial(sat_loss, sat, obs, batch["skill_tokens"], batch["z"])
+            loss = ranks.backward(share_loss, len(indices), sat.parameters())
             optimizer.step()
             step += 1
-            curve.add(step, epoch=epoch, loss=loss.item())
-            if progress is not None:
+            curve.add(step, epoch=epoch, loss=loss)
+            if progress is not None and ranks.main:
                 progress(step, total_steps, curve.rows[-1])
             if step % params.checkpoint_every == 0:
                 save()
@@ -102,6 +105,12 @@ def train_sat(
         held_set = SkillAlignmentSamples([episodes[i] for i in held_ids])
         metrics |= evaluate_sat(sat, held_set, train_set.z.mean(axis=0), seed, prototypes)
     return sat, curve, metrics
+
+
+def sat_loss(sat: SkillAlignmentTransformer, obs: dict[str, torch.Tensor], skill_tokens: torch.Tensor,
+             z: torch.Tensor, rows: slice) -> torch.Tensor:
+    """MSE to the true z over some rows of a batch (a data-parallel rank's share; one process: all)."""
+    return F.mse_loss(sat({k: v[rows] for k, v in obs.items()}, skill_tokens[rows]), z[rows])
 
 
 @torch.no_grad()

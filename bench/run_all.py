@@ -1,6 +1,6 @@
 """`make bench`: every benchmark in turn, each printing ratios measured side by side in one run.
 
-    python bench/run_all.py [name ...]     names: io sim collect skill policy viz (default: all present)
+    python bench/run_all.py [name ...]     names: io sim collect ray skill policy viz (default: all present)
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).parent
-BENCHES = ["io", "sim", "collect", "skill", "policy", "viz"]
+BENCHES = ["io", "sim", "collect", "ray", "skill", "policy", "viz"]
 
 
 def main() -> int:

@@ -45,22 +45,29 @@ class Ranks:
         rows = self.share(batch)
         return (rows.stop - rows.start) / batch
 
-    def backward(self, loss: Callable[[slice], torch.Tensor], batch: int, parameters: Iterable[torch.nn.Parameter]) -> float:
-        """Backpropagates `loss(share)`, the mean loss over this rank's rows of the batch; leaves
-        the global batch's gradient on every rank and returns the global batch's loss. A rank
-        whose share is empty (a last batch smaller than the ranks) adds zero gradients."""
+    def mean_part(self, mean_loss: Callable[[slice], torch.Tensor], batch: int) -> Callable[[slice], torch.Tensor]:
+        """A loss that is the mean over a batch's rows, as this rank's part of it (see backward)."""
+        return lambda share: mean_loss(share) * self.weight(batch)
+
+    def backward(self, part: Callable[[slice], torch.Tensor], batch: int, parameters: Iterable[torch.nn.Parameter],
+                 terms: int = 1) -> list[float]:
+        """Backpropagates this rank's part of the batch's loss and leaves the whole batch's gradient
+        on every rank. `part(share)` gives the rank's parts of `terms` loss terms for its rows
+        (entry 0: the loss; others, e.g. its components, only for the log); the ranks' parts sum to
+        the batch's terms, which are returned. A rank whose share is empty (a last batch smaller
+        than the ranks) adds zeros."""
         parameters = [p for p in parameters if p.requires_grad]
-        share, weight = self.share(batch), self.weight(batch)
-        if weight:
-            local = loss(share)
-            (local * weight).backward()
-            total = local.detach() * weight
+        share = self.share(batch)
+        if share.stop > share.start:
+            local = part(share).reshape(terms)
+            local[0].backward()
+            total = local.detach()
         else:
             for p in parameters:
                 p.grad = torch.zeros_like(p)
-            total = torch.zeros((), device=parameters[0].device)
+            total = torch.zeros(terms, device=parameters[0].device)
         self.sum_gradients(parameters)
-        return self.sum_(total).item()
+        return self.sum_(total).tolist()
 
     def sum_(self, tensor: torch.Tensor) -> torch.Tensor:
         """Sums `tensor` over the ranks, in place."""

@@ -96,7 +96,7 @@ def train_policy(
             optimizer.zero_grad(set_to_none=True)
             # every rank draws the whole batch's noise, and computes on its share (one process: all)
             share_loss = functools.partial(policy.compute_loss, obs, batch["action"], batch["z"], noise_generator)
-            loss = ranks.backward(share_loss, len(indices), policy.parameters())
+            (loss,) = ranks.backward(ranks.mean_part(share_loss, len(indices)), len(indices), policy.parameters())
             lr = optimizer.param_groups[0]["lr"]
             optimizer.step()
             lr_schedule.step()

@@ -88,7 +88,7 @@ def train_sat(
             obs = add_observation_noise(batch["obs"], params.obs_noise, noise_generator)
             optimizer.zero_grad(set_to_none=True)
             share_loss = functools.partial(sat_loss, sat, obs, batch["skill_tokens"], batch["z"])
-            loss = ranks.backward(share_loss, len(indices), sat.parameters())
+            (loss,) = ranks.backward(ranks.mean_part(share_loss, len(indices)), len(indices), sat.parameters())
             optimizer.step()
             step += 1
             curve.add(step, epoch=epoch, loss=loss)

@@ -87,3 +87,35 @@ def test_replaying_actions_reproduces_the_demonstration():
 def test_unknown_task_is_rejected():
     with pytest.raises(ValueError, match="unknown tasks"):
         demonstrate(["dishwasher"], seed=0)
+
+
+def test_action_perturbation_moves_free_motion_and_fades_in_contact():
+    """DART-style noise: a slowly varying offset of the stated std on the arm joints while
+    reaching, fading within a few steps once in contact; none at all (no draws) at std 0."""
+    from xskill.sim.teleop import ActionPerturbation
+
+    action = np.arange(9, dtype=np.float64)
+    rng = np.random.default_rng(0)
+    untouched = ActionPerturbation(0.0, rng)
+    assert untouched(action, "kettle:reach") is action and rng.bit_generator.state == np.random.default_rng(0).bit_generator.state
+
+    perturb = ActionPerturbation(0.05, np.random.default_rng(1))
+    offsets = np.array([perturb(action, "kettle:reach") - action for _ in range(4000)])
+    assert np.all(offsets[:, 7:] == 0)  # the gripper is never perturbed
+    assert 0.04 < offsets[:, :7].std() < 0.06
+    assert np.corrcoef(offsets[1:, 0], offsets[:-1, 0])[0, 1] > 0.8  # slowly varying, not jitter
+    faded = [np.abs(perturb(action, "kettle:grasp") - action).max() for _ in range(10)]
+    np.testing.assert_allclose(faded[1:], 0.5 * np.array(faded[:-1]))  # halves every step: gone in ~10
+    assert faded[0] > 0.01
+
+
+def test_perturbed_demonstration_records_the_operators_targets():
+    """With action noise the arm leaves the noise-free path, and what is logged stays the
+    operator's own targets (its corrections), so the demonstration still succeeds."""
+    clean = demonstrate(("microwave",), seed=3)
+    noisy = demonstrate(("microwave",), seed=3, variation=TeleopVariation(action_noise=0.05))
+    assert clean.success and noisy.success
+    steps = min(len(clean), len(noisy))
+    assert np.abs(noisy.qpos[:steps, :7] - clean.qpos[:steps, :7]).max() > 0.02
+    lag = np.abs(noisy.action[:steps, :7] - noisy.qpos[:steps, :7]).mean()
+    assert lag < 0.5  # targets near the arm: corrections, not the perturbed commands' drift

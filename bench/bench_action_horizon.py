@@ -1,0 +1,56 @@
+"""A trained policy executed with other action horizons (actions run per predicted chunk before
+replanning), without retraining: the horizon is used only at execution. Rollouts of the run's
+first held-out order with the policy's own skill source for `task` and `none` policies, the
+evaluate stage's seeds and settings.
+
+    python bench/bench_action_horizon.py --run runs/kitchen-task --horizons 8,15 --rollouts 50
+
+Prints per horizon the in-order score, full-sequence success and per-sub-task completion.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from xskill.config import load_profile  # noqa: E402
+from xskill.eval.rollout import NoSkill, ObservationSpec, TaskSkill, rollout_scores  # noqa: E402
+from xskill.sim.kitchen import KitchenEnv  # noqa: E402
+from xskill.train.policy import load_policy  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--run", type=Path, required=True, help="a run with a task- or none-conditioned policy")
+    parser.add_argument("--horizons", default="8,15", help="comma-separated action horizons")
+    parser.add_argument("--rollouts", type=int, default=50)
+    args = parser.parse_args()
+    profile = load_profile(args.run / "profile.yaml")
+    policy = load_policy(args.run / "policy-train" / "policy.pt")
+    if policy.params.condition == "z":
+        raise SystemExit(f"{args.run}: a z-conditioned policy needs SAT or a prompt; evaluate it with `xskill evaluate`")
+    prompted = list(profile.collect.held_out_orders[0])
+    env = KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
+                     max_steps=profile.eval.max_steps)
+    spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
+    seeds = [profile.eval.seed + r for r in range(args.rollouts)]
+    for horizon in map(int, args.horizons.split(",")):
+        limit = policy.params.pred_horizon - policy.params.obs_horizon + 1
+        if not 1 <= horizon <= limit:
+            raise SystemExit(f"action horizon {horizon}: must be 1-{limit} for this policy (pred_horizon - obs_horizon + 1)")
+        policy.params = policy.params.model_copy(update={"action_horizon": horizon})
+        skill = TaskSkill(policy, prompted) if policy.params.condition == "task" else NoSkill()
+        started = time.perf_counter()
+        scores = rollout_scores(env, policy, skill, spec, seeds, profile.eval.max_steps, prompted)
+        print(json.dumps({"run": args.run.name, "action_horizon": horizon, "rollouts": len(seeds),
+                          **{k: round(v, 3) for k, v in scores.items()}, "seconds": round(time.perf_counter() - started)}),
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()

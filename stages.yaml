@@ -15,7 +15,7 @@ stages:
     params: [seed, sim, collect]
     outs: [logs, report.md, attempts.parquet]
   ingest:
-    help: Teleop logs (MCAP) and videos -> per-embodiment episode stores (Zarr) and the episodes table; simulated logs are also re-rendered as the sphere agent.
+    help: Teleop logs (MCAP), videos and LeRobot datasets -> per-embodiment episode stores (Zarr) and the episodes table; simulated logs are also re-rendered as the sphere agent.
     module: xskill.stages.ingest
     deps: [collect]
     inputs: [ingest.teleop, ingest.videos, ingest.lerobot]

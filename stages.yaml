@@ -6,6 +6,7 @@
 #   outs     what it commits inside runs/<run>/<stage>/
 #   when     (optional) a boolean profile key that switches the stage on
 #   options  (optional) command-line options of its own command, each setting a profile key
+#   data_parallel  (optional) it trains on engine.processes ranks, or under torchrun on its ranks
 # A stage reruns when its command, upstream fingerprints, input contents, params or code change.
 stages:
   collect:
@@ -36,6 +37,7 @@ stages:
   skill-embed:
     help: Learn the skill space shared by both embodiments (skill encoder + prototypes), then embed every frame as z.
     module: xskill.stages.skill_embed
+    data_parallel: true
     deps: [ingest, augment]
     params: [seed, engine.device, augment, skill]
     outs: [model.pt, curves.parquet, robot.zarr, human.zarr, untrained]
@@ -48,12 +50,14 @@ stages:
   sat-train:
     help: Skill Alignment Transformer (predicts the skill to execute from a demonstration's skill list and the robot's state).
     module: xskill.stages.sat_train
+    data_parallel: true
     deps: [ingest, augment, skill-embed]
     params: [seed, engine.device, augment.crop, sat]
     outs: [sat.pt, curves.parquet, metrics.json]
   policy-train:
     help: "Diffusion policy conditioned on the robot episodes' own z (or their sub-task, or nothing; see policy.condition), with closed-loop checks during training."
     module: xskill.stages.policy_train
+    data_parallel: true
     deps: [ingest, augment, skill-embed]
     # sim.init_noise and eval.*: the closed-loop checks during training (policy.eval_every)
     params: [seed, engine.device, augment.size, augment.crop, policy, sim.init_noise, eval.obs_noise, eval.max_steps, eval.seed]

@@ -19,7 +19,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from xskill.config import load_profile  # noqa: E402
-from xskill.eval.rollout import NoSkill, ObservationSpec, TaskSkill, rollout_scores  # noqa: E402
+from xskill.eval.rollout import ObservationSpec, prompt_skill, rollout_scores  # noqa: E402
 from xskill.sim.kitchen import KitchenEnv  # noqa: E402
 from xskill.train.policy import load_policy  # noqa: E402
 
@@ -44,7 +44,7 @@ def main() -> None:
         if not 1 <= horizon <= limit:
             raise SystemExit(f"action horizon {horizon}: must be 1-{limit} for this policy (pred_horizon - obs_horizon + 1)")
         policy.params = policy.params.model_copy(update={"action_horizon": horizon})
-        skill = TaskSkill(policy, prompted) if policy.params.condition == "task" else NoSkill()
+        skill = prompt_skill(policy, prompted)
         started = time.perf_counter()
         scores = rollout_scores(env, policy, skill, spec, seeds, profile.eval.max_steps, prompted)
         print(json.dumps({"run": args.run.name, "action_horizon": horizon, "rollouts": len(seeds),

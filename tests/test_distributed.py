@@ -1,11 +1,13 @@
 """Data-parallel training (engine.processes): two gloo processes take the steps one process takes
-on the same global batch, and the distributed Sinkhorn gives the one-process assignments."""
+on the same global batch for each of the three models, also when a last batch leaves a rank
+without rows, and the distributed Sinkhorn gives the one-process assignments."""
 
 import numpy as np
 import pytest
 import torch
 from test_policy_training import smooth_episode
 from test_sat_training import sat_params, two_skill_episodes
+from test_skill_training import AUGMENT, small_params, synthetic_sources
 
 from xskill.config import PolicyParams
 from xskill.models.prototypes import sinkhorn
@@ -13,6 +15,7 @@ from xskill.train.checkpoint import load_checkpoint
 from xskill.train.distributed import Ranks, current_ranks, run_ranks, train_data_parallel
 from xskill.train.policy import train_policy
 from xskill.train.sat import train_sat
+from xskill.train.skill_discovery import train_skill_model
 
 # Summation order differs between one and two processes; over a few steps that stays at float32
 # rounding: 1e-4 relative is far below what a wrong share, weight or missing all-reduce gives.
@@ -40,18 +43,32 @@ def _one_and_two_processes(tmp_path, train, *args, **kwargs):
 
 
 def test_two_processes_train_the_policy_as_one(tmp_path):
+    # 46 windows in batches of 15: each epoch ends on a 1-row batch, rank 1's share is empty there
+    # and its noise generator must still draw the batch's noise.
     params = PolicyParams(obs="state", down_dims=(16, 32), pred_horizon=8, action_horizon=4, train_timesteps=20,
-                          lr=1e-3, warmup_steps=2, batch=13, epochs=3, checkpoint_every=10_000, obs_noise=0.01)
+                          lr=1e-3, warmup_steps=2, batch=15, epochs=3, checkpoint_every=10_000, obs_noise=0.01)
     one, two = _one_and_two_processes(tmp_path, train_policy, [smooth_episode(20), smooth_episode(26)], params, seed=5)
     assert [r["step"] for r in two.rows] == [r["step"] for r in one.rows] and len(one.rows) >= 9
     np.testing.assert_allclose([r["loss"] for r in two.rows], [r["loss"] for r in one.rows], rtol=TOLERANCE)
 
 
 def test_two_processes_train_sat_as_one(tmp_path):
-    params = sat_params(batch=11, epochs=3, obs_noise=0.01)
+    params = sat_params(batch=11, epochs=3, obs_noise=0.01)  # 100 samples: a 1-row last batch
     one, two = _one_and_two_processes(tmp_path, train_sat, two_skill_episodes(6)[0], params, seed=2)
     assert len(one.rows) >= 6 and [r["step"] for r in two.rows] == [r["step"] for r in one.rows]
     np.testing.assert_allclose([r["loss"] for r in two.rows], [r["loss"] for r in one.rows], rtol=TOLERANCE)
+
+
+def test_two_processes_train_the_skill_model_as_one(tmp_path):
+    # 3 videos per embodiment in batches of 2: every iteration ends on a 1-video batch, where rank
+    # 1 has no rows but must still join the batch mean and Sinkhorn's sums (and draw TCN's pairs).
+    params = small_params(iterations=3, batch_videos=2, freeze_prototypes_iters=1, frames_per_video=8,
+                          center_per_embodiment=True)  # the batch mean of z is all-reduced
+    one, two = _one_and_two_processes(tmp_path, train_skill_model, synthetic_sources(videos=3, length=30), params,
+                                      AUGMENT, seed=1)
+    assert [r["step"] for r in two.rows] == list(range(1, 13)) == [r["step"] for r in one.rows]
+    for term in ("loss", "swav", "tcn"):
+        np.testing.assert_allclose([r[term] for r in two.rows], [r[term] for r in one.rows], rtol=TOLERANCE)
 
 
 def _sinkhorn_on_rank(scores: torch.Tensor, out: str) -> None:

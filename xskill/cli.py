@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Annotated
 
+import rich
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -105,8 +106,24 @@ def run_command(
     runs_dir: RunsDirOpt = None,
     wait: WaitOpt = False,
 ):
-    """Run the pipeline in order, skipping every stage that is up to date."""
+    """Run the pipeline in order, skipping every stage that is up to date.
+
+    Under torchrun (`torchrun ... --no-python xskill run --only STAGE ...`, one or several nodes
+    sharing the run folder) every rank trains data-parallel stage STAGE; rank 0 runs the stage and
+    commits it, the others only join its training."""
+    from xskill.train.distributed import launched_ranks  # torch, imported only by `run`
+
     pipeline = open_pipeline(profile, run, set, verbose, runs_dir)
+    launched = launched_ranks()
+    if launched is not None:
+        if only is None or dry_run:
+            raise StageFailed("under torchrun, name the one training stage to run: xskill run --only STAGE (no --dry-run)")
+        pipeline.require_data_parallel(only)
+        if not launched.main:
+            rich.reconfigure(quiet=True)  # rank 0 reports; the stage's progress bars stay silent here
+            pipeline.console.quiet = True
+            pipeline.follow(only, force=force)
+            return
     if dry_run:
         pipeline.run(until=until, only=only, force=force, dry_run=True)
         return

@@ -8,6 +8,7 @@ return value or the exception it raised: one bad episode never takes its neighbo
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 from collections import deque
@@ -80,7 +81,7 @@ class _OrderedExecutor:
                 yield item, result
 
     def _results(self, fn, items):
-        if self.workers == 1 or len(items) <= 1:
+        if self._inline(items):
             for item in items:
                 try:
                     yield item, fn(item)
@@ -92,13 +93,20 @@ class _OrderedExecutor:
             queue = iter(items)
             while True:
                 # Keep 2x workers in flight; results come back in input order (deterministic stores).
-                while len(in_flight) < 2 * self.workers and (item := next(queue, _END)) is not _END:
+                while len(in_flight) < 2 * self._width() and (item := next(queue, _END)) is not _END:
                     in_flight.append((item, pool.submit(fn, item)))
                 if not in_flight:
                     return
                 item, future = in_flight.popleft()
                 exc = future.exception()
                 yield item, exc if exc is not None else future.result()
+
+    def _inline(self, items: list) -> bool:
+        """Run here, without a pool: one worker, or nothing to run side by side."""
+        return self.workers == 1 or len(items) <= 1
+
+    def _width(self) -> int:
+        return self.workers
 
 
 class LocalExecutor(_OrderedExecutor):
@@ -128,7 +136,15 @@ class RayExecutor(_OrderedExecutor):
         super().__init__(workers, show_progress)
         self.address = address
 
-    def _results(self, fn, items):
+    def _inline(self, items: list) -> bool:
+        return False  # even one task: the cluster may be where its resources are
+
+    def _width(self) -> int:
+        import ray
+
+        return self.workers if self.address is None else max(self.workers, int(ray.cluster_resources().get("CPU", 1)))
+
+    def _pool(self) -> _RayTasks:
         import ray
 
         if not ray.is_initialized():
@@ -140,22 +156,35 @@ class RayExecutor(_OrderedExecutor):
                 os.environ.setdefault("RAY_worker_niceness", "0")
             ray.init(address=self.address, include_dashboard=False, log_to_driver=False, configure_logging=False,
                      runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", **_forwarded_env()}}, **local)
-        task = ray.remote(num_cpus=1)(_call_in_worker)
-        width = self.workers if self.address is None else max(self.workers, int(ray.cluster_resources().get("CPU", 1)))
-        in_flight: deque = deque()
-        queue = iter(items)
-        while True:
-            while len(in_flight) < 2 * width and (item := next(queue, _END)) is not _END:
-                in_flight.append((item, task.remote(fn, item)))
-            if not in_flight:
-                return
-            item, ref = in_flight.popleft()
-            try:
-                yield item, ray.get(ref)
-            except ray.exceptions.RayTaskError as exc:
-                yield item, exc.as_instanceof_cause()
-            except ray.exceptions.RayError as exc:  # a worker died, the cluster went away
-                yield item, exc
+        return _RayTasks(ray.remote(num_cpus=1)(_call_in_worker))
+
+
+class _RayTasks(contextlib.AbstractContextManager):
+    """Ray tasks behind a pool's submit(): each gives a Future that holds the task's result or its
+    own exception (a RayTaskError unwrapped to the error the function raised)."""
+
+    def __init__(self, task):
+        self.task = task
+
+    def submit(self, fn, item) -> Future:
+        import ray
+
+        settled: Future = Future()
+
+        def settle(done: Future) -> None:
+            exc = done.exception()
+            if isinstance(exc, ray.exceptions.RayTaskError):
+                exc = exc.as_instanceof_cause()
+            if exc is None:
+                settled.set_result(done.result())
+            else:  # a worker that died or a cluster that went away stays a RayError
+                settled.set_exception(exc)
+
+        self.task.remote(fn, item).future().add_done_callback(settle)
+        return settled
+
+    def __exit__(self, *exc_info) -> None:
+        return None
 
 
 def _forwarded_env() -> dict[str, str]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -175,6 +176,33 @@ class Pipeline:
             self._execute(name)
         self.hashes.save()
         return states
+
+    def require_data_parallel(self, name: str) -> StageSpec:
+        spec = self.stages.get(name)
+        if spec is None or not spec.data_parallel:
+            raise StageFailed(f"'{name}' is not a data-parallel stage; under torchrun run one of: "
+                              + ", ".join(s for s, sp in self.stages.items() if sp.data_parallel))
+        return spec
+
+    def follow(self, name: str, force: bool = False) -> None:
+        """Take part, as a launched rank other than 0, in the training of data-parallel stage `name`
+        whenever rank 0 runs it (the same state and fingerprint decide it on the shared run folder).
+        Rank 0 holds the run lock and commits the outputs; this rank writes nothing into the run:
+        its scratch is a private temporary folder, and it leaves when training is done."""
+        from xskill.train.distributed import FollowerDone  # torch: only where training runs
+
+        spec = self.require_data_parallel(name)
+        state = self.state(name)
+        if state.status == DISABLED or (state.status == "up to date" and not force):
+            return
+        work = self.run_dir / ".work" / name  # rank 0 prepares it; read for resume, written by rank 0
+        with tempfile.TemporaryDirectory(prefix=f"xskill-{name}-follower-") as tmp:
+            ctx = StageContext(name, self.profile, self.run_dir, Path(tmp), work, self.executor, self.console)
+            try:
+                spec.runner()(ctx)
+            except FollowerDone:
+                return
+        raise StageFailed(f"{name}: finished without training on this rank")
 
     def _clean_tmp(self) -> None:
         # We hold the run lock, so anything in .tmp is left over from a killed process.

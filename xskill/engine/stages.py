@@ -32,6 +32,7 @@ class StageSpec:
     outs: tuple[str, ...] = ()
     when: str | None = None
     options: tuple[StageOption, ...] = field(default=())
+    data_parallel: bool = False  # trains on engine.processes ranks, or on the ranks torchrun starts
 
     def runner(self):
         return importlib.import_module(self.module).run
@@ -46,7 +47,7 @@ def load_stages(path: Path = STAGES_FILE) -> dict[str, StageSpec]:
     raw = yaml.safe_load(Path(path).read_text()) or {}
     keys = set(valid_keys())
     stages: dict[str, StageSpec] = {}
-    allowed = {"module", "help", "deps", "inputs", "params", "outs", "when", "options"}
+    allowed = {"module", "help", "deps", "inputs", "params", "outs", "when", "options", "data_parallel"}
     for name, body in (raw.get("stages") or {}).items():
         unknown = set(body) - allowed
         if unknown:
@@ -68,6 +69,7 @@ def load_stages(path: Path = STAGES_FILE) -> dict[str, StageSpec]:
             outs=tuple(body.get("outs", [])),
             when=body.get("when"),
             options=options,
+            data_parallel=bool(body.get("data_parallel", False)),
         )
     return stages
 

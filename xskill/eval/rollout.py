@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from xskill.data.frames import center_crop, fit_frames
-from xskill.eval.metrics import in_order_completed
+from xskill.eval.metrics import summarise_rollouts
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
 from xskill.models.sat import SkillAlignmentTransformer, sample_skill_tokens
 from xskill.sim.kitchen import KitchenEnv
@@ -175,6 +175,25 @@ def rollout(
     return completed, record
 
 
+def prompt_skill(
+    policy: SkillConditionedDiffusionPolicy,
+    prompted: Sequence[str],
+    prompt_z: np.ndarray | None = None,
+    prompt_obs: dict | None = None,
+    sat: SkillAlignmentTransformer | None = None,
+) -> SkillSource:
+    """The skill source for a rollout of a prompt: by the policy's condition the first prompted
+    sub-task not yet done (task) or nothing (none); for a z policy the prompt's z, tracked along the
+    prompt's own observations when they are given, else read by SAT."""
+    if policy.params.condition == "task":
+        return TaskSkill(policy, prompted)
+    if policy.params.condition == "none":
+        return NoSkill()
+    if prompt_obs is not None:
+        return TrackedPromptSkill(policy, prompt_obs, prompt_z)
+    return SatSkill(sat, prompt_z)
+
+
 def rollout_scores(
     env: KitchenEnv,
     policy: SkillConditionedDiffusionPolicy,
@@ -185,12 +204,8 @@ def rollout_scores(
     prompted: Sequence[str],
 ) -> dict[str, float]:
     """A closed-loop check: mean in-order score, full-sequence success and per-sub-task completion
-    over rollouts of one prompted order, one per seed."""
-    matched, done = [], []
-    for seed in seeds:
-        completed, _ = rollout(env, policy, skill, obs_spec, seed, max_steps)
-        matched.append(in_order_completed(prompted, completed))
-        done.append(completed)
-    scores = {"score": float(np.mean(matched)) / len(prompted),
-              "full_success": float(np.mean([m == len(prompted) for m in matched]))}
-    return scores | {f"done_{t}": float(np.mean([t in d for d in done])) for t in prompted}
+    (done_<task>) over rollouts of one prompted order, one per seed."""
+    done = [rollout(env, policy, skill, obs_spec, seed, max_steps)[0] for seed in seeds]
+    summary = summarise_rollouts([prompted] * len(done), done)
+    return {"score": summary["score"], "full_success": summary["full_success"]} | {
+        f"done_{t}": v for t, v in summary["per_task"].items()}

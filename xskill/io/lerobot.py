@@ -28,7 +28,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from xskill.io.video import VideoError
+from xskill.io.video import VideoError, fit_max_side
 
 READ_VERSIONS = ("v2.0", "v2.1", "v3.0")
 WRITE_VERSION = "v3.0"
@@ -168,27 +168,35 @@ class LeRobotDataset:
             raise LeRobotError(f"{episode.data_file}: episode {episode.index} has {len(table)} rows, its metadata says {episode.length}")
         return {name: _column_array(table[name]) for name in names}
 
-    def read_video(self, episode: LeRobotEpisode, key: str) -> np.ndarray:
-        """The episode's frames of one camera (T, H, W, 3) uint8 RGB."""
+    def read_video(self, episode: LeRobotEpisode, key: str, max_side: int | None = None) -> tuple[np.ndarray, tuple[int, int]]:
+        """The episode's frames of one camera (T, H, W, 3) uint8 RGB, each shrunk as it is decoded
+        to at most `max_side` pixels on its longer side, and the (height, width) in the file."""
         path, start_s = episode.videos[key]
         if not path.is_file():
             raise LeRobotError(f"{path}: missing (episode {episode.index}, {key})")
         capture = cv2.VideoCapture(str(path))
         if not capture.isOpened():
             raise VideoError(f"{path}: OpenCV cannot open this file as a video")
+        frames, source_size = None, (0, 0)
         try:
             first = round(start_s * self.fps)
             if first:
                 capture.set(cv2.CAP_PROP_POS_FRAMES, first)
-            frames = []
-            for _ in range(episode.length):
+            for t in range(episode.length):
                 ok, frame = capture.read()
                 if not ok:
-                    raise LeRobotError(f"{path}: ends after {len(frames)} of episode {episode.index}'s {episode.length} frames")
-                frames.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
+                    raise LeRobotError(f"{path}: ends after {t} of episode {episode.index}'s {episode.length} frames")
+                if frames is None:
+                    source_size = frame.shape[:2]
+                frame = fit_max_side(frame, max_side)
+                if frames is None:
+                    frames = np.empty((episode.length, *frame.shape), np.uint8)
+                cv2.cvtColor(frame, cv2.COLOR_BGR2RGB, dst=frames[t])
         finally:
             capture.release()
-        return np.stack(frames)
+        if frames is None:
+            raise LeRobotError(f"{path}: episode {episode.index} has no frames")
+        return frames, source_size
 
 
 def _column_array(column: pa.ChunkedArray) -> np.ndarray:

@@ -74,15 +74,15 @@ class ObsEncoder(nn.Module):
     def forward(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         batch, steps = obs[self.lowdim_keys[0]].shape[:2]
         lowdim = torch.cat([self.normalizers[k].normalize(obs[k].float()) for k in self.lowdim_keys], dim=-1)
-        lowdim = lowdim.reshape(batch * steps, -1)
+        lowdim = lowdim.flatten(0, 1)  # flatten, not reshape: an empty batch has no -1 to infer
         if self.kind == "state":
             features = self.state_mlp(lowdim)
         else:
-            images = obs[IMAGE_KEY].reshape(batch * steps, *obs[IMAGE_KEY].shape[2:])
+            images = obs[IMAGE_KEY].flatten(0, 1)
             images = images.permute(0, 3, 1, 2).float().div(255.0)
             images = (images - self.image_mean) / self.image_std
             features = torch.cat([self.image_net(images), lowdim], dim=-1)
-        return features.reshape(batch, steps, -1)
+        return features.unflatten(0, (batch, steps))
 
 
 def make_obs_encoder(kind: str, shapes: Mapping[str, tuple[int, ...]], feature_dim: int) -> ObsEncoder:

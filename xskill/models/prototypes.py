@@ -41,6 +41,13 @@ class Prototypes(nn.Module):
 Gather = Callable[[torch.Tensor], torch.Tensor]
 
 
+def _batch_rows(scores: torch.Tensor, gather: Gather | None) -> int:
+    """The rows of the whole batch: this tensor's, or with `gather` every rank's."""
+    if gather is None:
+        return len(scores)
+    return int(gather(torch.tensor([len(scores)], device=scores.device)).sum())
+
+
 @torch.no_grad()
 def sinkhorn(scores: torch.Tensor, eps: float, iters: int, gather: Gather | None = None) -> torch.Tensor:
     """(B, K) scores -> (B, K) float32 soft assignments Q.
@@ -52,14 +59,15 @@ def sinkhorn(scores: torch.Tensor, eps: float, iters: int, gather: Gather | None
     paper's setting, get it roughly). Everything runs in float32 in the log domain
     (logsumexp), so scores / eps of any size and half-precision inputs stay finite.
 
-    With `gather`, each rank holds some rows of one batch: a column's mass is summed over every
-    rank's rows (SwAV's distributed Sinkhorn), so the result is the one-process result's rows.
+    With `gather`, each rank holds some rows of one batch (maybe none): a column's mass is summed
+    over every rank's rows (SwAV's distributed Sinkhorn), so the result is the one-process
+    result's rows.
     """
     count = scores.shape[1]
     log_q = scores.float() / eps
-    batch = len(scores) if gather is None else int(gather(torch.tensor([len(scores)], device=scores.device)).sum())
+    batch = _batch_rows(scores, gather)
     for _ in range(iters):
-        column = torch.logsumexp(log_q, dim=0, keepdim=True)
+        column = torch.logsumexp(log_q, dim=0, keepdim=True)  # -inf for a rank without rows
         if gather is not None:
             column = torch.logsumexp(gather(column), dim=0, keepdim=True)
         log_q = log_q - column - math.log(count)
@@ -67,14 +75,18 @@ def sinkhorn(scores: torch.Tensor, eps: float, iters: int, gather: Gather | None
     return torch.exp(log_q + math.log(batch))
 
 
-def _cross_entropy(targets: torch.Tensor, scores: torch.Tensor, temperature: float) -> torch.Tensor:
-    return -(targets * F.log_softmax(scores.float() / temperature, dim=1)).sum(dim=1).mean()
+def _cross_entropy(targets: torch.Tensor, scores: torch.Tensor, temperature: float, batch: int) -> torch.Tensor:
+    return -(targets * F.log_softmax(scores.float() / temperature, dim=1)).sum(dim=1).sum() / batch
 
 
 def swapped_prediction_loss(
     scores_1: torch.Tensor, scores_2: torch.Tensor, eps: float, iters: int, temperature: float, gather: Gather | None = None
 ) -> torch.Tensor:
-    """0.5 * (CE(q2, softmax(s1 / T)) + CE(q1, softmax(s2 / T))); Q is a target, never a gradient path."""
+    """0.5 * (CE(q2, softmax(s1 / T)) + CE(q1, softmax(s2 / T))); Q is a target, never a gradient path.
+
+    With `gather` (rows split over ranks) the cross-entropies are summed over this rank's rows and
+    divided by the whole batch's: this rank's part of the loss, the parts summing to the loss."""
+    batch = _batch_rows(scores_1, gather)
     q_1 = sinkhorn(scores_1.detach(), eps, iters, gather)
     q_2 = sinkhorn(scores_2.detach(), eps, iters, gather)
-    return 0.5 * (_cross_entropy(q_2, scores_1, temperature) + _cross_entropy(q_1, scores_2, temperature))
+    return 0.5 * (_cross_entropy(q_2, scores_1, temperature, batch) + _cross_entropy(q_1, scores_2, temperature, batch))

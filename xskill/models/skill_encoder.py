@@ -95,7 +95,7 @@ class SkillEncoder(nn.Module):
         batch, frames = clips.shape[:2]
         if frames != len(self.offsets):
             raise ValueError(f"expected {len(self.offsets)} frames per clip, got {frames}")
-        tokens = self.frame_encoder(clips.flatten(0, 1)).view(batch, frames, -1)
+        tokens = self.frame_encoder(clips.flatten(0, 1)).unflatten(0, (batch, frames))
         tokens = torch.cat([self.summary_token.expand(batch, -1, -1), tokens], dim=1) + self.positions
         summary = self.norm(self.transformer(tokens)[:, 0])
         return self.to_z(summary)

@@ -20,14 +20,18 @@ def tcn_loss(
     negatives: int,
     temperature: float,
     generator: torch.Generator,
+    videos: slice = slice(None),
 ) -> torch.Tensor:
     """scores (V, F, K) for F clips of each of V videos, frame_index (V, F) their start frames.
 
     The positive and negatives are drawn on frame_index's device with `generator` (which must
     live there). Anchors without any positive or negative candidate are left out of the mean.
+    With `videos`, frame_index is a whole batch's and scores are only those videos' (a
+    data-parallel rank's share): the draws are still the batch's, and the result is this share's
+    part of the batch's loss (the parts sum to it).
     """
-    videos, clips, _ = scores.shape
     frame_index = torch.as_tensor(frame_index)
+    all_videos, clips = frame_index.shape
     gap = (frame_index[:, :, None] - frame_index[:, None, :]).abs()  # (V, F, F)
     not_self = ~torch.eye(clips, dtype=torch.bool, device=gap.device)
     is_positive = (gap <= pos_window) & not_self
@@ -38,14 +42,14 @@ def tcn_loss(
     def draw(candidates: torch.Tensor, count: int) -> torch.Tensor:
         weights = (candidates | ~candidates.any(-1, keepdim=True)).flatten(0, 1).float()
         picks = torch.multinomial(weights, count, replacement=True, generator=generator)
-        return picks.view(videos, clips, count).to(scores.device)
+        return picks.view(all_videos, clips, count)[videos].to(scores.device)
 
     positive = draw(is_positive, 1)  # (V, F, 1)
     negative = draw(is_negative, negatives)  # (V, F, N)
-    video = torch.arange(videos, device=scores.device)[:, None, None]
+    video = torch.arange(len(scores), device=scores.device)[:, None, None]
     others = scores[video, torch.cat([positive, negative], dim=-1)]  # (V, F, 1 + N, K)
     logits = torch.einsum("vfk,vfnk->vfn", scores, others).float() / temperature
-    target = torch.zeros(videos * clips, dtype=torch.long, device=scores.device)
+    target = torch.zeros(len(scores) * clips, dtype=torch.long, device=scores.device)
     per_anchor = F.cross_entropy(logits.flatten(0, 1), target, reduction="none")
-    usable = usable.flatten().to(scores.device)
-    return (per_anchor * usable).sum() / usable.sum().clamp(min=1)
+    anchors = usable.sum().clamp(min=1)  # the whole batch's
+    return (per_anchor * usable[videos].flatten().to(scores.device)).sum() / anchors.to(scores.device)

@@ -32,17 +32,9 @@ from xskill.config import Profile
 from xskill.data.frames import speed_up
 from xskill.data.sources import ArrayFrameSource
 from xskill.engine.pipeline import StageContext, StageFailed
-from xskill.eval.metrics import in_order_completed
+from xskill.eval.metrics import in_order_completed, summarise_rollouts
 from xskill.eval.results import results_table
-from xskill.eval.rollout import (
-    NoSkill,
-    ObservationSpec,
-    SatSkill,
-    SkillSource,
-    TaskSkill,
-    TrackedPromptSkill,
-    rollout,
-)
+from xskill.eval.rollout import ObservationSpec, prompt_skill, rollout
 from xskill.io.episode_store import EpisodeStore
 from xskill.stages.inputs import (
     augmented_stores,
@@ -75,16 +67,6 @@ def condition_names(profile: Profile) -> list[str]:
     return [profile.policy.condition]
 
 
-def skill_source(policy, sat, job: RolloutJob) -> SkillSource:
-    if job.prompt_obs is not None:
-        return TrackedPromptSkill(policy, job.prompt_obs, job.prompt_z)
-    if job.prompt_z is not None:
-        return SatSkill(sat, job.prompt_z)
-    if policy.params.condition == "task":
-        return TaskSkill(policy, job.prompted)
-    return NoSkill()
-
-
 _MODELS: dict[tuple, tuple] = {}
 _ENVS: dict[tuple, object] = {}
 
@@ -104,7 +86,7 @@ def run_rollout(job: RolloutJob) -> dict:
         _ENVS[env_key] = KitchenEnv(render_size=env_key[0], init_noise=env_key[1], obs_noise=env_key[2],
                                     max_steps=profile.eval.max_steps)
     spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
-    completed, record = rollout(_ENVS[env_key], policy, skill_source(policy, sat, job), spec, job.seed,
+    completed, record = rollout(_ENVS[env_key], policy, prompt_skill(policy, job.prompted, job.prompt_z, job.prompt_obs, sat), spec, job.seed,
                                 profile.eval.max_steps)
     arrays = {
         "qpos": np.asarray(record.qpos, np.float32),
@@ -221,12 +203,5 @@ def summarise(rows: list[dict], conditions: list[str]) -> dict:
     out = {}
     for condition in conditions:
         mine = [r for r in rows if r["condition"] == condition]
-        tasks = sorted({t for r in mine for t in r["prompted"]})
-        out[condition] = {
-            "rollouts": len(mine),
-            "score": float(np.mean([r["score"] for r in mine])),
-            "full_success": float(np.mean([r["full_success"] for r in mine])),
-            "per_task": {t: float(np.mean([t in r["completed"] for r in mine])) for t in tasks},
-        }
+        out[condition] = summarise_rollouts([r["prompted"] for r in mine], [r["completed"] for r in mine])
     return out
-

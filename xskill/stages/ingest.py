@@ -217,9 +217,7 @@ def load_lerobot(job: tuple[LeRobotJob, IngestParams]) -> LoadedEpisode:
     (item, params) = job
     dataset, episode = item.dataset, item.episode
     names = params.lerobot_features
-    frames = dataset.read_video(episode, names.camera)
-    size = frames.shape[1:3]
-    frames = np.stack([fit_max_side(frame, params.max_resolution) for frame in frames])
+    frames, size = dataset.read_video(episode, names.camera, params.max_resolution)
     arrays = {"image": frames, "timestamp": np.arange(episode.length) / dataset.fps}
     wanted = ["task_index"]
     if names.embodiment == ROBOT:
@@ -248,7 +246,7 @@ def conform(episode: LoadedEpisode, fps: float, frame_size: tuple[int, int], fit
     record, arrays = episode.record, episode.arrays
     if not same_rate(record.fps, fps):
         if record.fps < fps:
-            raise ValueError(f"{record.source}: {record.fps:g} fps is slower than this store's {fps:g} fps and frames "
+            raise ValueError(f"{record.fps:g} fps is slower than this store's {fps:g} fps and frames "
                              f"cannot be made up; set ingest.fps to {record.fps:g} or lower to keep it")
         indices = resample_indices(arrays["timestamp"], fps)
         arrays = {key: value[indices] for key, value in arrays.items()}
@@ -282,8 +280,7 @@ class StoreWriter:
             episode = conform(episode, store.fps, tuple(store.features["image"]["shape"][:2]), self.params.fit)
             return store.add_episode(episode.arrays)
         except ValueError as exc:
-            source = episode.record.source
-            raise ValueError(str(exc) if str(exc).startswith(source) else f"{source}: {exc}") from exc
+            raise ValueError(f"{episode.record.source}: {exc}") from exc  # conform and the store name no file
 
     def frame_sizes(self) -> dict[str, tuple[int, int]]:
         return {embodiment: tuple(store.features["image"]["shape"][:2]) for embodiment, store in self.stores.items()}

@@ -13,7 +13,7 @@ import numpy as np
 from xskill.config import Profile
 from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
-from xskill.eval.rollout import NoSkill, ObservationSpec, TaskSkill, TrackedPromptSkill, rollout_scores
+from xskill.eval.rollout import ObservationSpec, prompt_skill, rollout_scores
 from xskill.io.tables import EpisodeRecord, subtask_labels
 from xskill.stages.inputs import robot_episodes, task_vocabulary
 from xskill.train.checkpoint import pick_device
@@ -57,12 +57,7 @@ class ClosedLoopCheck:
         if self._env is None:
             self._env = KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
                                    max_steps=profile.eval.max_steps)
-        if profile.policy.condition == "task":
-            skill = TaskSkill(policy, self.prompted)
-        elif profile.policy.condition == "none":
-            skill = NoSkill()
-        else:
-            skill = TrackedPromptSkill(policy, self.prompt_episode["obs"], self.prompt_episode["z"])
+        skill = prompt_skill(policy, self.prompted, self.prompt_episode["z"], self.prompt_episode["obs"])
         spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
         seeds = [profile.eval.seed + r for r in range(profile.policy.eval_rollouts)]
         return rollout_scores(self._env, policy, skill, spec, seeds, profile.eval.max_steps, self.prompted)

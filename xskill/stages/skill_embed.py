@@ -9,10 +9,12 @@ same for the untrained (initial) encoder, the baseline the skill space must beat
 from __future__ import annotations
 
 import shutil
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from xskill.config import AugmentParams, SkillParams
 from xskill.data.sources import SubsetSource
 from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
@@ -26,17 +28,44 @@ from xskill.stages.inputs import (
     training_frame_labels,
 )
 from xskill.train.checkpoint import pick_device
-from xskill.train.skill_discovery import SkillCheck, SkillModel, embed_source, embed_starts, train_skill_model
+from xskill.train.distributed import train_data_parallel
+from xskill.train.skill_discovery import SkillModel, embed_source, embed_starts, train_skill_model
 
 # The alignment metrics drawn as curves during training (all of them go into the curves file).
 CHECK_METRICS = ("nmi", "distribution_similarity", "retrieval/human_to_robot", "retrieval/robot_to_human",
                  "retrieval_chance/human_to_robot", "shared_prototypes")
 
 
-def alignment_check(ctx: StageContext, device: torch.device) -> SkillCheck | None:
-    """Alignment metrics on a fixed set of labelled frames (every `eval_stride`-th frame of the first
-    `eval_episodes` labelled training episodes of each embodiment); None when an embodiment has no
-    labelled episode (real, unlabelled videos)."""
+@dataclass
+class AlignmentCheck:
+    """Alignment metrics of the skill model on fixed labelled frames: per embodiment, a list of
+    (episode, clip starts, their labels). Plain data, so a training process of its own can take it."""
+
+    sources: dict[str, ImageSource]
+    chosen: dict[str, list[tuple[int, np.ndarray, np.ndarray]]]
+    skill: SkillParams
+    augment: AugmentParams
+
+    def __call__(self, model: SkillModel) -> dict[str, float]:
+        device = model.prototypes.weight.device
+        z, labels, names = [], [], []
+        for embodiment, episodes in self.chosen.items():
+            for index, starts, episode_labels in episodes:
+                z.append(embed_starts(model, self.sources[embodiment], index, starts, self.skill, self.augment, device,
+                                      embodiment))
+                labels.append(episode_labels)
+                names.append(np.full(len(starts), embodiment))
+        z_all = np.concatenate(z)
+        with torch.no_grad():
+            scores = model.prototypes(torch.as_tensor(z_all, device=device))
+        metrics = alignment_metrics(scores.argmax(1).cpu().numpy(), z_all, np.concatenate(labels), np.concatenate(names))
+        return {k: v for k, v in metrics.items() if k in CHECK_METRICS}
+
+
+def alignment_check(ctx: StageContext) -> AlignmentCheck | None:
+    """The check on every `eval_stride`-th frame of the first `eval_episodes` labelled training
+    episodes of each embodiment; None when an embodiment has no labelled episode (real, unlabelled
+    videos)."""
     profile = ctx.profile
     records = episodes_by_embodiment(ctx)
     vocabulary = task_vocabulary([r for rs in records.values() for r in rs])
@@ -51,23 +80,7 @@ def alignment_check(ctx: StageContext, device: torch.device) -> SkillCheck | Non
             source_index = stores[embodiment].get_episode(record.index, ["source_index"])["source_index"]
             starts = np.arange(0, len(source_index), profile.skill.eval_stride)
             chosen[embodiment].append((record.index, starts, training_frame_labels(record, source_index, vocabulary)[starts]))
-    sources = {e: ImageSource(stores[e]) for e in EMBODIMENTS}
-
-    def check(model: SkillModel) -> dict[str, float]:
-        z, labels, names = [], [], []
-        for embodiment, episodes in chosen.items():
-            for index, starts, episode_labels in episodes:
-                z.append(embed_starts(model, sources[embodiment], index, starts, profile.skill, profile.augment, device,
-                                      embodiment))
-                labels.append(episode_labels)
-                names.append(np.full(len(starts), embodiment))
-        z_all = np.concatenate(z)
-        with torch.no_grad():
-            scores = model.prototypes(torch.as_tensor(z_all, device=device))
-        metrics = alignment_metrics(scores.argmax(1).cpu().numpy(), z_all, np.concatenate(labels), np.concatenate(names))
-        return {k: v for k, v in metrics.items() if k in CHECK_METRICS}
-
-    return check
+    return AlignmentCheck({e: ImageSource(stores[e]) for e in EMBODIMENTS}, chosen, profile.skill, profile.augment)
 
 
 def write_embeddings(path, store: EpisodeStore, z: list) -> None:
@@ -90,9 +103,10 @@ def run(ctx: StageContext) -> dict:
         train[embodiment] = SubsetSource(ImageSource(stores[embodiment]), chosen)
 
     with progress_bar() as bar:
-        check = alignment_check(ctx, device) if profile.skill.eval_every else None
-        model, curves = train_skill_model(train, profile.skill, profile.augment, ctx.work, device, profile.seed,
-                                          training_progress(bar, "skill-embed training"), check)
+        check = alignment_check(ctx) if profile.skill.eval_every else None
+        model, curves = train_data_parallel(
+            profile.engine.processes, device, train_skill_model, train, profile.skill, profile.augment, ctx.work,
+            seed=profile.seed, progress=training_progress(bar, "skill-embed training"), check=check)
     curves.write(ctx.out / "curves.parquet")
     shutil.copy(ctx.work / "checkpoint.pt", ctx.out / "model.pt")
 

@@ -1,5 +1,6 @@
-"""Data-parallel training on several processes: `engine.processes` ranks on this machine, gloo on
-CPU, NCCL on CUDA (one GPU per rank).
+"""Data-parallel training on several processes: `engine.processes` ranks on this machine, or the
+ranks a launcher such as torchrun started (one or several nodes); gloo on CPU, NCCL on CUDA (one
+GPU per rank).
 
 Every rank holds the same model, optimizer and random generators (same seed, same steps). For a
 step, every rank assembles the same global batch and draws its random numbers (diffusion noise,
@@ -8,6 +9,10 @@ share's loss is weighted by its share of the batch, and the gradients are summed
 the update is the one-process update on the global batch (up to float summation order), the
 models never drift apart, and a resumed run continues exactly. Rank 0 alone writes checkpoints,
 runs closed-loop checks and reports progress.
+
+Every rank computes its part even when its share is empty (a last batch smaller than the ranks):
+the random draws and the collectives inside a loss (the skill model's batch mean, Sinkhorn's
+column sums) then happen on every rank, so no generator falls behind and no collective waits.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from typing import Any
 
 import torch
 import torch.distributed as dist
+import torch.distributed.nn.functional as dist_nn
 import torch.multiprocessing as mp
 
 
@@ -46,28 +52,34 @@ class Ranks:
         return (rows.stop - rows.start) / batch
 
     def mean_part(self, mean_loss: Callable[[slice], torch.Tensor], batch: int) -> Callable[[slice], torch.Tensor]:
-        """A loss that is the mean over a batch's rows, as this rank's part of it (see backward)."""
-        return lambda share: mean_loss(share) * self.weight(batch)
+        """A loss that is the mean over a batch's rows, as this rank's part of it (see backward); an
+        empty share's part is zero (its mean, still computed for the draws, is NaN)."""
+
+        def part(share: slice) -> torch.Tensor:
+            loss = mean_loss(share)
+            return loss * self.weight(batch) if share.stop > share.start else torch.zeros_like(loss.detach())
+
+        return part
+
+    def batch_mean(self, batch: int) -> Callable[[torch.Tensor], torch.Tensor]:
+        """The mean over the rows of a `batch`-row batch of which each rank passes its own rows; the
+        gradient reaches every rank's rows (a differentiable all-reduce)."""
+        if self.world == 1:
+            return lambda rows: rows.mean(0)
+        return lambda rows: dist_nn.all_reduce(rows.sum(0)) / batch
 
     def backward(self, part: Callable[[slice], torch.Tensor], batch: int, parameters: Iterable[torch.nn.Parameter],
                  terms: int = 1) -> list[float]:
         """Backpropagates this rank's part of the batch's loss and leaves the whole batch's gradient
         on every rank. `part(share)` gives the rank's parts of `terms` loss terms for its rows
         (entry 0: the loss; others, e.g. its components, only for the log); the ranks' parts sum to
-        the batch's terms, which are returned. A rank whose share is empty (a last batch smaller
-        than the ranks) adds zeros."""
+        the batch's terms, which are returned."""
         parameters = [p for p in parameters if p.requires_grad]
-        share = self.share(batch)
-        if share.stop > share.start:
-            local = part(share).reshape(terms)
+        local = part(self.share(batch)).reshape(terms)
+        if local.requires_grad:
             local[0].backward()
-            total = local.detach()
-        else:
-            for p in parameters:
-                p.grad = torch.zeros_like(p)
-            total = torch.zeros(terms, device=parameters[0].device)
         self.sum_gradients(parameters)
-        return self.sum_(total).tolist()
+        return self.sum_(local.detach().clone()).tolist()
 
     def sum_(self, tensor: torch.Tensor) -> torch.Tensor:
         """Sums `tensor` over the ranks, in place."""
@@ -79,7 +91,11 @@ class Ranks:
         """The global batch's gradient on every rank (each rank's was weighted by its share)."""
         if self.world == 1:
             return
-        grads = [p.grad for p in parameters if p.grad is not None]
+        parameters = list(parameters)
+        for p in parameters:  # one this rank's part did not reach (an empty share) still joins the sum
+            if p.grad is None:
+                p.grad = torch.zeros_like(p)
+        grads = [p.grad for p in parameters]
         flat = torch.cat([g.reshape(-1) for g in grads])  # one all-reduce instead of one per tensor
         dist.all_reduce(flat)
         offset = 0
@@ -108,13 +124,28 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def launched_ranks() -> Ranks | None:
+    """This process's place when a launcher such as torchrun started it as one of several ranks
+    (RANK and WORLD_SIZE set, MASTER_ADDR / MASTER_PORT the rendezvous); None otherwise."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    return Ranks(int(os.environ["RANK"]), world) if world > 1 and "RANK" in os.environ else None
+
+
+class FollowerDone(Exception):
+    """Raised on a launched rank other than 0 when training is done: rank 0 alone finishes the stage
+    (embeddings, evaluation, outputs)."""
+
+
+def _backend(device_type: str) -> str:
+    return "nccl" if device_type == "cuda" else "gloo"
+
+
 def _rank_main(rank: int, world: int, port: int, device: str, fn: Callable, args: tuple) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     torch.set_num_threads(max(1, torch.get_num_threads() // world))
-    backend = "nccl" if device.startswith("cuda") else "gloo"
-    if backend == "nccl":
+    if device.startswith("cuda"):
         torch.cuda.set_device(rank)
-    dist.init_process_group(backend, init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
+    dist.init_process_group(_backend(device), init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
     try:
         fn(*args)
     finally:
@@ -129,11 +160,28 @@ def run_ranks(fn: Callable[..., Any], processes: int, device: str, *args) -> Non
 
 
 def train_data_parallel(processes: int, device: torch.device, train: Callable[..., Any], *args, **kwargs) -> Any:
-    """`train(*args, device=..., **kwargs)`, a resumable training loop: with processes > 1 first on
-    that many ranks (rank 0 writes the checkpoint), then here, where it resumes the finished
+    """`train(*args, device=..., **kwargs)`, a resumable training loop.
+
+    Started by a launcher (torchrun, possibly over several nodes): this process trains as its
+    rank, then rank 0 returns the result and every other rank raises FollowerDone; `processes` is
+    ignored, the launcher's world decides. Otherwise, with processes > 1: first on that many ranks
+    of this machine (rank 0 writes the checkpoint), then here, where it resumes the finished
     checkpoint and returns at once; with one process, here only."""
+    rank_kwargs = {k: v for k, v in kwargs.items() if k != "progress"}  # the live progress bar is on rank 0 here
+    launched = launched_ranks()
+    if launched is not None:
+        if device.type == "cuda":
+            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", launched.rank)))
+            torch.cuda.set_device(device)
+        dist.init_process_group(_backend(device.type), init_method="env://")
+        try:
+            result = train(*args, device=device, **(kwargs if launched.main else rank_kwargs))
+        finally:
+            dist.destroy_process_group()
+        if not launched.main:
+            raise FollowerDone
+        return result
     if processes > 1:
-        rank_kwargs = {k: v for k, v in kwargs.items() if k != "progress"}  # the live progress bar is here
         run_ranks(_train_on_rank, processes, device.type, train, args, rank_kwargs, device.type)
     return train(*args, device=device, **kwargs)
 

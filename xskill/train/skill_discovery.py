@@ -12,10 +12,15 @@ the caller's `check(model)` (alignment metrics on labelled frames) joins them ev
 The run checkpoints to `workdir/checkpoint.pt` and resumes from it, so a killed run continues
 its curve. Batches and clips are drawn from generators seeded by (seed, iteration, step), and the
 torch RNG states are checkpointed, so a resumed run repeats exactly what an uninterrupted one does.
+
+Run in a process group (train/distributed.py), every rank samples and augments the whole batch,
+then encodes only its share of the videos; the batch mean of z and Sinkhorn's column sums are
+all-reduced, so the ranks take the one-process steps. Rank 0 checks, reports and saves.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -34,9 +39,11 @@ from xskill.models.skill_encoder import SkillEncoder, clip_offsets
 from xskill.models.tcn import tcn_loss
 from xskill.train.checkpoint import GeneratorState, GlobalRngState, TrainingCheckpoint, load_checkpoint
 from xskill.train.curves import CurveLog, Progress
+from xskill.train.distributed import Ranks, current_ranks
 
 EMBODIMENT_NAMES = ("human", "robot")
 Z_MEAN_MOMENTUM = 0.05  # running mean of z per embodiment: ~20 batches of memory
+BatchMean = Callable[[torch.Tensor], torch.Tensor]  # (rows, width) -> the batch's (width,) mean
 
 
 class SkillModel(nn.Module):
@@ -54,20 +61,23 @@ class SkillModel(nn.Module):
         self.centred = params.center_per_embodiment
         self.register_buffer("z_mean", torch.zeros(len(EMBODIMENT_NAMES), params.width))
 
-    def embed(self, clips: torch.Tensor, embodiment: str) -> torch.Tensor:
+    def embed(self, clips: torch.Tensor, embodiment: str, batch_mean: BatchMean | None = None) -> torch.Tensor:
+        """batch_mean: how training takes the batch's mean of z (data-parallel: over every rank's
+        rows, see Ranks.batch_mean); the mean of these rows without it."""
         z = self.encoder(clips)
         if not self.centred:
             return z
         index = EMBODIMENT_NAMES.index(embodiment)
         if not self.training:
             return z - self.z_mean[index]
-        mean = z.mean(0)
+        mean = z.mean(0) if batch_mean is None else batch_mean(z)
         with torch.no_grad():
             self.z_mean[index].lerp_(mean.detach(), Z_MEAN_MOMENTUM)
         return z - mean
 
-    def forward(self, clips: torch.Tensor, embodiment: str) -> tuple[torch.Tensor, torch.Tensor]:
-        z = self.embed(clips, embodiment)
+    def forward(self, clips: torch.Tensor, embodiment: str, batch_mean: BatchMean | None = None,
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        z = self.embed(clips, embodiment, batch_mean)
         return z, self.prototypes(z)
 
 
@@ -137,10 +147,11 @@ def train_skill_model(
         "model": model, "optimizer": optimizer, "torch_rng": GlobalRngState(device),
         "tcn_rng": GeneratorState(tcn_generator),
     })
+    ranks = current_ranks()
     step, rows = checkpoint.resume()
     curves = CurveLog(rows)
     train_seconds = float(curves.rows[-1]["train_s"]) if curves.rows else 0.0
-    if check is not None and params.eval_every and step == 0:
+    if check is not None and ranks.main and params.eval_every and step == 0:
         curves.add(0, iteration=0, **{f"align_{k}": v for k, v in check(model).items()})  # the untrained start
 
     model.train()
@@ -157,28 +168,10 @@ def train_skill_model(
             _sync(device)
             data_seconds = time.perf_counter() - started
 
-            _, scores = model(views, embodiment)
-            scores_1, scores_2 = scores.chunk(2)
-            swav = swapped_prediction_loss(
-                scores_1, scores_2, params.sinkhorn_eps, params.sinkhorn_iters, params.temperature
-            )
-            per_video = (len(episodes), params.frames_per_video, -1)
-            tcn = 0.5 * sum(
-                tcn_loss(
-                    view_scores.view(per_video),
-                    starts,
-                    params.tcn_pos_window,
-                    params.tcn_neg_window,
-                    params.tcn_negatives,
-                    params.tcn_temperature,
-                    tcn_generator,
-                )
-                for view_scores in (scores_1, scores_2)
-            )
-            loss = params.swav_coef * swav + params.tcn_coef * tcn
-
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            loss, swav, tcn = ranks.backward(
+                functools.partial(skill_loss, model, views, embodiment, starts, params, tcn_generator, ranks),
+                len(episodes), model.parameters(), terms=3)
             for group in optimizer.param_groups:  # a function of the step alone, so resume needs no state
                 group["lr"] = params.lr * min(1.0, (step + 1) / params.warmup_steps) if params.warmup_steps else params.lr
             if frozen:
@@ -191,16 +184,16 @@ def train_skill_model(
             step_seconds = time.perf_counter() - started
             train_seconds += step_seconds
             aligned = {}
-            if check is not None and params.eval_every and (step % params.eval_every == 0 or step == total_steps):
+            if check is not None and ranks.main and params.eval_every and (step % params.eval_every == 0 or step == total_steps):
                 aligned = {f"align_{k}": v for k, v in check(model).items()}
                 model.train()
             curves.add(
                 step,
                 iteration=iteration,
                 embodiment=embodiment,
-                loss=loss.item(),
-                swav=swav.item(),
-                tcn=tcn.item(),
+                loss=loss,
+                swav=swav,
+                tcn=tcn,
                 **chance,
                 data_s=data_seconds,
                 step_s=step_seconds,
@@ -210,9 +203,34 @@ def train_skill_model(
             )
             if step % params.checkpoint_every == 0 or step % steps_per_iteration == 0:
                 checkpoint.save(step, curves.state())
-            if progress is not None:
+            if progress is not None and ranks.main:
                 progress(step, total_steps, curves.rows[-1])
     return model, curves
+
+
+def skill_loss(model: SkillModel, views: torch.Tensor, embodiment: str, starts: np.ndarray, params: SkillParams,
+               tcn_generator: torch.Generator, ranks: Ranks, videos: slice) -> torch.Tensor:
+    """[loss, swav, tcn] of one batch, as this rank's part for its `videos` (one process: all).
+
+    views: both augmented views of the whole batch's clips, video-major within each view; starts
+    (V, F) their start frames. The batch mean of z, Sinkhorn's column sums, the TCN draws and the
+    losses' denominators are the whole batch's, so the ranks' parts sum to the one-process terms.
+    """
+    per_view, clips = len(views) // 2, params.frames_per_video
+    rows = slice(videos.start * clips, videos.stop * clips)
+    mine = torch.cat([views[rows], views[per_view:][rows]])
+    _, scores = model(mine, embodiment, ranks.batch_mean(len(views)))
+    scores_1, scores_2 = scores[: len(scores) // 2], scores[len(scores) // 2 :]  # (split fails on no rows)
+    gather = ranks.gather_cat if ranks.world > 1 else None
+    swav = swapped_prediction_loss(scores_1, scores_2, params.sinkhorn_eps, params.sinkhorn_iters, params.temperature,
+                                   gather)
+    tcn = 0.5 * sum(
+        tcn_loss(view_scores.unflatten(0, (-1, clips)), starts, params.tcn_pos_window, params.tcn_neg_window,
+                 params.tcn_negatives, params.tcn_temperature, tcn_generator, videos)
+        for view_scores in (scores_1, scores_2)
+    )
+    loss = params.swav_coef * swav + params.tcn_coef * tcn
+    return torch.stack([loss, swav, tcn])
 
 
 def load_skill_model(checkpoint_path: Path, device: torch.device) -> SkillModel:

@@ -8,7 +8,9 @@ import torch
 from test_policy_training import smooth_episode
 from test_sat_training import sat_params, two_skill_episodes
 from test_skill_training import AUGMENT, small_params, synthetic_sources
+from typer.testing import CliRunner
 
+from xskill.cli import app
 from xskill.config import PolicyParams
 from xskill.models.prototypes import sinkhorn
 from xskill.train.checkpoint import load_checkpoint
@@ -84,3 +86,18 @@ def test_distributed_sinkhorn_gives_the_one_process_assignments(tmp_path):
     alone = sinkhorn(scores, 0.05, 3)
     torch.testing.assert_close(together, alone, rtol=1e-5, atol=1e-6)
     assert not torch.allclose(torch.cat([sinkhorn(scores[:6], 0.05, 3), sinkhorn(scores[6:], 0.05, 3)]), alone, atol=1e-3)
+
+
+@pytest.mark.parametrize("rank", ["0", "1"])
+def test_under_torchrun_only_a_training_stage_runs(tmp_path, rank):
+    """Every rank refuses, before touching the run, what only one process may do: the whole
+    pipeline, or a stage that is not data-parallel."""
+    cli = CliRunner()
+    env = {"RANK": rank, "WORLD_SIZE": "2", "LOCAL_RANK": rank}
+    base = ["run", "--profile", "tiny", "--runs-dir", str(tmp_path)]
+    whole = cli.invoke(app, base, env=env)
+    assert whole.exit_code == 1 and "xskill run --only STAGE" in whole.output
+    collect = cli.invoke(app, [*base, "--only", "collect"], env=env)
+    assert collect.exit_code == 1 and "'collect' is not a data-parallel stage" in collect.output
+    assert "skill-embed, sat-train, policy-train" in collect.output
+    assert not (tmp_path / "tiny" / "xskill.lock.json").exists() and not (tmp_path / "tiny" / "collect").exists()

@@ -2,8 +2,13 @@
 -> sat-train -> policy-train -> evaluate, then a second run that skips everything."""
 
 import json
+import shutil
+import subprocess
+import sys
 import time
+from pathlib import Path
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
@@ -89,3 +94,26 @@ def test_evaluate_on_ray_gives_the_same_rollouts(tiny_run):
     keys = ("condition", "prompt_id", "seed", "completed", "completion_steps", "score")
     expected = [{k: row[k] for k in keys} for row in local if row["seed"] == first_seed]
     assert [{k: row[k] for k in keys} for row in on_ray] == expected and expected
+
+
+def test_torchrun_ranks_train_a_stage_as_one_process(tiny_run, tmp_path):
+    """sat-train under torchrun on 2 gloo ranks (a copy of the run): rank 0 runs and commits the
+    stage, rank 1 only joins its training, and the curve is the one-process run's."""
+    run, _ = tiny_run
+    copy = tmp_path / "runs" / "tiny"
+    shutil.copytree(run, copy)
+    one = pq.read_table(run / "sat-train" / "curves.parquet").to_pylist()
+    bin_dir = Path(sys.executable).parent
+    command = [str(bin_dir / "torchrun"), "--standalone", "--nproc-per-node", "2", "--no-python", "--",
+               str(bin_dir / "xskill"), "run", "--run", "tiny", "--runs-dir", str(copy.parent), "--only", "sat-train",
+               "--force"]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=1200)
+    assert result.returncode == 0, result.stderr[-4000:]
+    assert result.stderr.count("sat-train: done") == 1  # rank 0 reports; rank 1 is silent
+    two = pq.read_table(copy / "sat-train" / "curves.parquet").to_pylist()
+    assert [r["step"] for r in two] == [r["step"] for r in one]
+    # float summation order differs between one and two ranks; over these 232 steps that stayed
+    # at 2e-7 relative, far below what a wrong share or a missing all-reduce gives
+    np.testing.assert_allclose([r["loss"] for r in two], [r["loss"] for r in one], rtol=1e-4)
+    assert read_lock(copy)["stages"]["sat-train"]["started"] != read_lock(run)["stages"]["sat-train"]["started"]
+    assert not list((copy / ".tmp").glob("*"))  # nothing left behind by either rank

@@ -65,11 +65,26 @@ def open_pipeline(profile: str | None, run: str | None, sets: list[str] | None, 
     return Pipeline(run_dir, loaded, console=console, verbose=verbose)
 
 
-def execute(pipeline: Pipeline, wait: bool, **kwargs) -> None:
+def execute(pipeline: Pipeline, wait: bool, only: str | None = None, **kwargs) -> bool:
+    """Runs the pipeline under the run lock. Started by torchrun, only data-parallel stage `only`:
+    rank 0 runs it, any other rank joins its training and returns False (it reports nothing)."""
+    from xskill.train.distributed import launched_ranks  # torch: imported when something runs
+
+    launched = launched_ranks()
+    if launched is not None:
+        if only is None:
+            raise StageFailed("under torchrun, name the one training stage to run: xskill run --only STAGE")
+        pipeline.require_data_parallel(only)
+        if not launched.main:
+            rich.reconfigure(quiet=True)  # the stage's progress bars stay silent on this rank
+            pipeline.console.quiet = True
+            pipeline.follow(only, force=kwargs.get("force", False))
+            return False
     with run_lock(pipeline.run_dir, wait=wait):
         save_profile(pipeline.run_dir, pipeline.profile)
         mark_latest(pipeline.run_dir.parent, pipeline.run_dir)
-        pipeline.run(**kwargs)
+        pipeline.run(only=only, **kwargs)
+    return True
 
 
 def guarded(fn):
@@ -108,27 +123,14 @@ def run_command(
 ):
     """Run the pipeline in order, skipping every stage that is up to date.
 
-    Under torchrun (`torchrun ... --no-python xskill run --only STAGE ...`, one or several nodes
-    sharing the run folder) every rank trains data-parallel stage STAGE; rank 0 runs the stage and
-    commits it, the others only join its training."""
-    from xskill.train.distributed import launched_ranks  # torch, imported only by `run`
-
+    Under torchrun (torchrun ... --no-python -- xskill run --only STAGE), on nodes sharing the run folder:
+    rank 0 runs data-parallel stage STAGE and commits it, the other ranks only join its training."""
     pipeline = open_pipeline(profile, run, set, verbose, runs_dir)
-    launched = launched_ranks()
-    if launched is not None:
-        if only is None or dry_run:
-            raise StageFailed("under torchrun, name the one training stage to run: xskill run --only STAGE (no --dry-run)")
-        pipeline.require_data_parallel(only)
-        if not launched.main:
-            rich.reconfigure(quiet=True)  # rank 0 reports; the stage's progress bars stay silent here
-            pipeline.console.quiet = True
-            pipeline.follow(only, force=force)
-            return
     if dry_run:
         pipeline.run(until=until, only=only, force=force, dry_run=True)
         return
-    execute(pipeline, wait, until=until, only=only, force=force)
-    console.print(f"[bold]results:[/] {pipeline.run_dir}")
+    if execute(pipeline, wait, until=until, only=only, force=force):
+        console.print(f"[bold]results:[/] {pipeline.run_dir}")
 
 
 @app.command("status")
@@ -296,8 +298,8 @@ def _stage_command(spec: StageSpec):
                 overrides.append("collect.enabled=false")  # your own files: no simulated demonstrations
         wait = kwargs.pop("wait")
         pipeline = open_pipeline(kwargs["profile"], kwargs["run"], overrides, kwargs["verbose"], kwargs["runs_dir"])
-        execute(pipeline, wait, only=spec.name, force=kwargs["force"])
-        console.print(f"[bold]results:[/] {pipeline.run_dir / spec.name}")
+        if execute(pipeline, wait, only=spec.name, force=kwargs["force"]):
+            console.print(f"[bold]results:[/] {pipeline.run_dir / spec.name}")
 
     params = []
     for option in spec.options:

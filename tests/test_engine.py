@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
 from rich.console import Console
@@ -161,3 +162,41 @@ def test_second_process_on_the_same_run_is_refused(tmp_path):
         with pytest.raises(RunError, match="another xskill process"):
             with run_lock(tmp_path / "run"):
                 pass
+
+
+def _processes_with(marker: str) -> list[int]:
+    """Live processes whose environment carries `marker` (children inherit it, orphans keep it)."""
+    found = []
+    for proc in Path("/proc").glob("[0-9]*"):
+        try:
+            if marker.encode() in (proc / "environ").read_bytes() and (proc / "stat").read_text().split()[2] != "Z":
+                found.append(int(proc.name))
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+    return found
+
+
+def test_sigterm_mid_stage_stops_the_workers_and_leaves_nothing(tmp_path):
+    """`kill` (SIGTERM) during collect's process pool: the command exits as on Ctrl-C, its worker
+    processes are stopped rather than orphaned, and no temporary output is left."""
+    marker = f"XSKILL_SIGTERM_TEST={os.getpid()}-{time.time_ns()}"
+    key, value = marker.split("=")
+    log = tmp_path / "stderr.txt"
+    xskill = Path(sys.executable).with_name("xskill")
+    with open(log, "w") as stderr:
+        proc = subprocess.Popen([str(xskill), "run", "--profile", "tiny", "--runs-dir", str(tmp_path / "runs"),
+                                 "--until", "collect", "--set", "engine.workers=2"],
+                                stderr=stderr, stdout=subprocess.DEVNULL, env={**os.environ, key: value})
+    deadline = time.time() + 120
+    while len(_processes_with(marker)) < 3:  # the command and at least two pool processes
+        assert time.time() < deadline and proc.poll() is None, log.read_text()
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 130, log.read_text()
+    assert "interrupted: committed outputs are intact" in log.read_text()
+    deadline = time.time() + 20
+    while _processes_with(marker):
+        assert time.time() < deadline, f"still running after SIGTERM: {_processes_with(marker)}"
+        time.sleep(0.2)
+    run = tmp_path / "runs" / "tiny"
+    assert not (run / "collect").exists() and not any((run / ".tmp").iterdir())

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import signal
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -329,7 +330,14 @@ for _spec in load_stages().values():
     app.command(_spec.name)(_stage_command(_spec))
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def main() -> None:
+    # A SIGTERM (kill, a scheduler, torchrun stopping its ranks) unwinds like Ctrl-C: the running
+    # stage's temporary outputs are removed and its worker processes stopped, not left running.
+    signal.signal(signal.SIGTERM, _interrupt)
     app()
 
 

@@ -8,7 +8,6 @@ return value or the exception it raised: one bad episode never takes its neighbo
 
 from __future__ import annotations
 
-import contextlib
 import multiprocessing
 import os
 from collections import deque
@@ -88,18 +87,30 @@ class _OrderedExecutor:
                 except Exception as exc:
                     yield item, exc
             return
-        with self._pool() as pool:
-            in_flight: deque[tuple[Any, Future]] = deque()
-            queue = iter(items)
-            while True:
-                # Keep 2x workers in flight; results come back in input order (deterministic stores).
-                while len(in_flight) < 2 * self._width() and (item := next(queue, _END)) is not _END:
-                    in_flight.append((item, pool.submit(fn, item)))
-                if not in_flight:
-                    return
-                item, future = in_flight.popleft()
-                exc = future.exception()
-                yield item, exc if exc is not None else future.result()
+        pool = self._pool()
+        try:
+            yield from self._in_order(pool, fn, items)
+        except BaseException:  # Ctrl-C, SIGTERM, a consumer that stopped: nothing queued starts
+            self._abandon(pool)
+            raise
+        pool.shutdown(wait=True)
+
+    def _in_order(self, pool, fn, items):
+        in_flight: deque[tuple[Any, Future]] = deque()
+        queue = iter(items)
+        while True:
+            # Keep 2x workers in flight; results come back in input order (deterministic stores).
+            while len(in_flight) < 2 * self._width() and (item := next(queue, _END)) is not _END:
+                in_flight.append((item, pool.submit(fn, item)))
+            if not in_flight:
+                return
+            item, future = in_flight.popleft()
+            exc = future.exception()
+            yield item, exc if exc is not None else future.result()
+
+    def _abandon(self, pool) -> None:
+        """Stops the work left: queued tasks are cancelled (running threads finish on their own)."""
+        pool.shutdown(wait=False, cancel_futures=True)
 
     def _inline(self, items: list) -> bool:
         """Run here, without a pool: one worker, or nothing to run side by side."""
@@ -116,6 +127,13 @@ class LocalExecutor(_OrderedExecutor):
         # forkserver: workers start clean (no inherited threads or GL contexts) and start fast.
         context = multiprocessing.get_context("forkserver")
         return ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_worker)
+
+    def _abandon(self, pool: ProcessPoolExecutor) -> None:
+        # The pool has no public way to stop running work; left alone, its workers outlive us.
+        workers = list((pool._processes or {}).values())
+        super()._abandon(pool)
+        for worker in workers:
+            worker.terminate()
 
 
 class ThreadExecutor(_OrderedExecutor):
@@ -159,19 +177,23 @@ class RayExecutor(_OrderedExecutor):
         return _RayTasks(ray.remote(num_cpus=1)(_call_in_worker))
 
 
-class _RayTasks(contextlib.AbstractContextManager):
-    """Ray tasks behind a pool's submit(): each gives a Future that holds the task's result or its
-    own exception (a RayTaskError unwrapped to the error the function raised)."""
+class _RayTasks:
+    """Ray tasks behind a pool's submit() and shutdown(): each task gives a Future that holds its
+    result or its own exception (a RayTaskError unwrapped to the error the function raised)."""
 
     def __init__(self, task):
         self.task = task
+        self.pending: set = set()  # refs of unfinished tasks (a held ref pins its result in the store)
 
     def submit(self, fn, item) -> Future:
         import ray
 
         settled: Future = Future()
+        ref = self.task.remote(fn, item)
+        self.pending.add(ref)
 
         def settle(done: Future) -> None:
+            self.pending.discard(ref)
             exc = done.exception()
             if isinstance(exc, ray.exceptions.RayTaskError):
                 exc = exc.as_instanceof_cause()
@@ -180,11 +202,15 @@ class _RayTasks(contextlib.AbstractContextManager):
             else:  # a worker that died or a cluster that went away stays a RayError
                 settled.set_exception(exc)
 
-        self.task.remote(fn, item).future().add_done_callback(settle)
+        ref.future().add_done_callback(settle)
         return settled
 
-    def __exit__(self, *exc_info) -> None:
-        return None
+    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+        import ray
+
+        if cancel_futures:
+            for ref in list(self.pending):
+                ray.cancel(ref, force=True)
 
 
 def _forwarded_env() -> dict[str, str]:

@@ -98,9 +98,10 @@ class _OrderedExecutor:
     def _in_order(self, pool, fn, items):
         in_flight: deque[tuple[Any, Future]] = deque()
         queue = iter(items)
+        width = self._width()  # asked once: on Ray a question to the cluster
         while True:
             # Keep 2x workers in flight; results come back in input order (deterministic stores).
-            while len(in_flight) < 2 * self._width() and (item := next(queue, _END)) is not _END:
+            while len(in_flight) < 2 * width and (item := next(queue, _END)) is not _END:
                 in_flight.append((item, pool.submit(fn, item)))
             if not in_flight:
                 return

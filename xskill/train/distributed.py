@@ -17,6 +17,7 @@ column sums) then happen on every rank, so no generator falls behind and no coll
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 from collections.abc import Callable, Iterable
@@ -136,20 +137,27 @@ class FollowerDone(Exception):
     (embeddings, evaluation, outputs)."""
 
 
-def _backend(device_type: str) -> str:
-    return "nccl" if device_type == "cuda" else "gloo"
+@contextlib.contextmanager
+def _process_group(device: torch.device, **init):
+    """This process joined to the group for training on `device` (its GPU, for NCCL)."""
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    dist.init_process_group("nccl" if device.type == "cuda" else "gloo", **init)
+    try:
+        yield
+    finally:
+        dist.destroy_process_group()
+
+
+def _rank_device(device_type: str, index: int) -> torch.device:
+    return torch.device("cuda", index) if device_type == "cuda" else torch.device(device_type)
 
 
 def _rank_main(rank: int, world: int, port: int, device: str, fn: Callable, args: tuple) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     torch.set_num_threads(max(1, torch.get_num_threads() // world))
-    if device.startswith("cuda"):
-        torch.cuda.set_device(rank)
-    dist.init_process_group(_backend(device), init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
-    try:
+    with _process_group(_rank_device(device, rank), init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world):
         fn(*args)
-    finally:
-        dist.destroy_process_group()
 
 
 def run_ranks(fn: Callable[..., Any], processes: int, device: str, *args) -> None:
@@ -170,14 +178,9 @@ def train_data_parallel(processes: int, device: torch.device, train: Callable[..
     rank_kwargs = {k: v for k, v in kwargs.items() if k != "progress"}  # the live progress bar is on rank 0 here
     launched = launched_ranks()
     if launched is not None:
-        if device.type == "cuda":
-            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", launched.rank)))
-            torch.cuda.set_device(device)
-        dist.init_process_group(_backend(device.type), init_method="env://")
-        try:
+        device = _rank_device(device.type, int(os.environ.get("LOCAL_RANK", launched.rank)))
+        with _process_group(device, init_method="env://"):
             result = train(*args, device=device, **(kwargs if launched.main else rank_kwargs))
-        finally:
-            dist.destroy_process_group()
         if not launched.main:
             raise FollowerDone
         return result
@@ -187,5 +190,4 @@ def train_data_parallel(processes: int, device: torch.device, train: Callable[..
 
 
 def _train_on_rank(train: Callable[..., Any], args: tuple, kwargs: dict, device_type: str) -> None:
-    rank = current_ranks().rank
-    train(*args, device=torch.device(f"cuda:{rank}" if device_type == "cuda" else device_type), **kwargs)
+    train(*args, device=_rank_device(device_type, current_ranks().rank), **kwargs)

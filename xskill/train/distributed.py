@@ -153,17 +153,43 @@ def _rank_device(device_type: str, index: int) -> torch.device:
     return torch.device("cuda", index) if device_type == "cuda" else torch.device(device_type)
 
 
-def _rank_main(rank: int, world: int, port: int, device: str, fn: Callable, args: tuple) -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    torch.set_num_threads(max(1, torch.get_num_threads() // world))
+@dataclass(frozen=True)
+class NumericSettings:
+    """The parent's arithmetic, given to every rank it spawns: a spawned process starts with
+    torch's defaults (all cores' threads, nondeterministic algorithms allowed), and a different
+    thread count or algorithm changes the float rounding of the same computation."""
+
+    threads: int
+    interop_threads: int
+    deterministic: bool
+
+    @classmethod
+    def for_ranks(cls, processes: int) -> NumericSettings:
+        """This process's settings with its threads shared out over `processes` ranks."""
+        return cls(max(1, torch.get_num_threads() // processes), max(1, torch.get_num_interop_threads() // processes),
+                   torch.are_deterministic_algorithms_enabled())
+
+    def apply(self) -> None:
+        torch.set_num_threads(self.threads)
+        with contextlib.suppress(RuntimeError):  # allowed only before the first inter-op work
+            torch.set_num_interop_threads(self.interop_threads)
+        torch.use_deterministic_algorithms(self.deterministic)
+
+
+def _rank_main(rank: int, world: int, port: int, device: str, numeric: NumericSettings, fn: Callable,
+               args: tuple) -> None:
+    numeric.apply()
     with _process_group(_rank_device(device, rank), init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world):
         fn(*args)
 
 
 def run_ranks(fn: Callable[..., Any], processes: int, device: str, *args) -> None:
     """fn(*args) in `processes` fresh processes joined in one process group (rendezvous on
-    127.0.0.1); returns when all finished, raises if any failed. fn must be importable by name."""
-    mp.start_processes(_rank_main, args=(processes, _free_port(), device, fn, args), nprocs=processes,
+    127.0.0.1); returns when all finished, raises if any failed. fn must be importable by name.
+    Each rank gets this process's threads divided among the ranks and its deterministic-algorithms
+    setting (NumericSettings)."""
+    numeric = NumericSettings.for_ranks(processes)
+    mp.start_processes(_rank_main, args=(processes, _free_port(), device, numeric, fn, args), nprocs=processes,
                        join=True, start_method="spawn")
 
 

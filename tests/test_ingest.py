@@ -1,6 +1,5 @@
 """ingest and augment through the CLI on logs and videos the tests write themselves."""
 
-import time
 
 import cv2
 import numpy as np
@@ -12,6 +11,7 @@ from xskill.cli import app
 from xskill.config import load_profile
 from xskill.data.augment import ClipAugmenter, random_crop
 from xskill.data.frames import resample_indices, speed_up
+from xskill.engine.runs import read_lock
 from xskill.io.episode_store import EpisodeStore
 from xskill.io.tables import read_episodes
 from xskill.io.video import write_video
@@ -43,10 +43,10 @@ def test_ingest_augment_end_to_end(data_dir, tmp_path):
     assert aug.lengths == robot.lengths and aug.get_episode(0)["image"].shape[1:] == (48, 48, 3)
     assert (run / "augment/preview.png").stat().st_size > 0
 
-    started = time.time()
+    before = read_lock(run)["stages"]
     again = xskill("run", *common, *sources)
     assert again.exit_code == 0 and again.output.count("skipped, up to date") == 4
-    assert time.time() - started < 10
+    assert read_lock(run)["stages"] == before  # nothing reran, nothing recommitted
 
     status = xskill("status", *[a for a in common if a not in ("--until", "prototype-cluster")], *sources, "--set", "augment.size=56")
     assert "augment" in status.output and "augment.size: 48 -> 56" in status.output

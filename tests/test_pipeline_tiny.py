@@ -2,15 +2,16 @@
 -> sat-train -> policy-train -> evaluate, then a second run that skips everything."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from xskill.cli import app
@@ -73,10 +74,10 @@ def test_tiny_profile_end_to_end(tiny_run):
     assert viz.exit_code == 0, viz.output  # every view, on real stage outputs
     assert (run / "viz.rrd").stat().st_size > 0 and "not shown" not in viz.output
 
-    started = time.time()
+    before = read_lock(run)["stages"]
     again = runner.invoke(app, args, catch_exceptions=False)
     assert again.exit_code == 0 and again.output.count("skipped, up to date") == len(load_stages())
-    assert time.time() - started < 10
+    assert read_lock(run)["stages"] == before  # nothing reran, nothing recommitted
 
 
 def test_evaluate_on_ray_gives_the_same_rollouts(tiny_run):
@@ -107,7 +108,10 @@ def test_torchrun_ranks_train_a_stage_as_one_process(tiny_run, tmp_path):
     command = [str(bin_dir / "torchrun"), "--standalone", "--nproc-per-node", "2", "--no-python", "--",
                str(bin_dir / "xskill"), "run", "--run", "tiny", "--runs-dir", str(copy.parent), "--only", "sat-train",
                "--force"]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=1200)
+    # The ranks get this process's thread count (torchrun would give each one thread), so the
+    # two runs differ only by the split of the batch, not by the kernels' thread partition.
+    env = os.environ | {"OMP_NUM_THREADS": str(torch.get_num_threads())}
+    result = subprocess.run(command, capture_output=True, text=True, timeout=1200, env=env)
     assert result.returncode == 0, result.stderr[-4000:]
     assert result.stderr.count("sat-train: done") == 1  # rank 0 reports; rank 1 is silent
     two = pq.read_table(copy / "sat-train" / "curves.parquet").to_pylist()

@@ -191,10 +191,18 @@ class PolicyParams(Section):
     obs_noise: float = Field(0.01, ge=0, description="std of the training-time noise on low-dim observations")
     obs_horizon: int = Field(2, ge=1)
     pred_horizon: int = Field(16, ge=1)
-    action_horizon: int = Field(8, ge=1)
+    action_horizon: int = Field(8, ge=1, description="actions executed per chunk (execution: chunks)")
+    execution: Literal["chunks", "ensemble"] = Field(
+        "chunks", description="chunks: execute action_horizon actions of a chunk, then replan; ensemble: a new chunk "
+        "every step, the overlapping chunks' actions for this step averaged (temporal ensembling)")
+    ensemble_decay: float = Field(0.1, ge=0, description="ensemble: a chunk's weight is exp(-decay x its age in steps)")
+    network: Literal["unet", "mlp"] = Field(
+        "unet", description="the denoiser: a 1-D FiLM U-Net (down_dims, kernel, groups) or an MLP (mlp_width, mlp_depth)")
     down_dims: tuple[int, ...] = (256, 512, 1024)
     kernel: int = Field(5, ge=1)
     groups: int = Field(8, ge=1)
+    mlp_width: int = Field(512, ge=1)
+    mlp_depth: int = Field(3, ge=1)
     relative_actions: bool = Field(
         False, description="actions as offsets from the latest observed qpos (same dims): holding still is 0"
     )

@@ -1,8 +1,10 @@
 """One closed-loop rollout: the robot in the kitchen, steered by a skill source and the diffusion policy.
 
-Every `action_horizon` steps (a replanning) the skill source gives the policy its condition, then
-the policy turns the last `obs_horizon` observations and that condition into an action chunk, of
-which `action_horizon` actions are executed. Skill sources, one per `policy.condition`:
+At every replanning the skill source gives the policy its condition, then the policy turns the
+last `obs_horizon` observations and that condition into an action chunk. `policy.execution`
+decides what runs: `chunks` executes `action_horizon` actions of the chunk, then replans;
+`ensemble` replans every step and executes the weighted mean of what the overlapping chunks
+planned for this step (temporal ensembling, as ACT). Skill sources, one per `policy.condition`:
 - `SatSkill`   z from SAT reading the prompt's skill tokens and the current observation (XSkill);
 - `TaskSkill`  the one-hot of the first prompted sub-task not yet completed (the upper bound);
 - `TrackedPromptSkill`  the robot prompt's own z at the prompt frame nearest the current state
@@ -20,10 +22,10 @@ import numpy as np
 import torch
 
 from xskill.data.frames import center_crop, fit_frames
-from xskill.eval.metrics import summarise_rollouts
+from xskill.eval.metrics import in_order_completed, summarise_rollouts
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
 from xskill.models.sat import SkillAlignmentTransformer, sample_skill_tokens
-from xskill.sim.kitchen import KitchenEnv
+from xskill.sim.kitchen import KitchenEnv, task_distance
 
 
 class SatSkill:
@@ -130,6 +132,26 @@ def policy_observation(obs: dict, spec: ObservationSpec) -> dict[str, np.ndarray
     return {"qpos": obs["qpos"].astype(np.float32), "object_qpos": obs["object_qpos"].astype(np.float32)}
 
 
+class TemporalEnsemble:
+    """This step's action from every chunk planned in the last steps that covers it: a chunk
+    planned `age` steps ago weighs exp(-decay * age), so the newest plan leads and older ones
+    smooth it."""
+
+    def __init__(self, decay: float):
+        self.decay = decay
+        self.chunks: deque[tuple[int, np.ndarray]] = deque()
+
+    def action(self, step: int, chunk: np.ndarray) -> np.ndarray:
+        """chunk: (H, A) actions planned at `step` for steps step..step+H-1."""
+        self.chunks.append((step, chunk))
+        while step - self.chunks[0][0] >= len(self.chunks[0][1]):
+            self.chunks.popleft()
+        ages = np.array([step - planned for planned, _ in self.chunks])
+        weights = np.exp(-self.decay * ages)
+        actions = np.stack([c[age] for age, (_, c) in zip(ages, self.chunks, strict=True)])
+        return (weights[:, None] * actions).sum(0) / weights.sum()
+
+
 def _stack(history: deque) -> dict[str, torch.Tensor]:
     return {k: torch.from_numpy(np.stack([h[k] for h in history]))[None] for k in history[0]}
 
@@ -153,11 +175,16 @@ def rollout(
     skill.start(rng)
     record = RolloutRecord()
     completed: list[str] = []
+    ensemble = TemporalEnsemble(policy.params.ensemble_decay) if policy.params.execution == "ensemble" else None
     step = 0
     while step < max_steps:
         stacked = _stack(history)
         z = skill({k: v[:, -1] for k, v in stacked.items()}, completed)
-        chunk = policy.predict_action(stacked, z, generator=generator)[0].numpy()
+        if ensemble is None:
+            chunk = policy.predict_action(stacked, z, generator=generator)[0].numpy()
+        else:
+            plan = policy.predict_action(stacked, z, generator=generator, horizon=policy.future_steps)[0].numpy()
+            chunk = ensemble.action(step, plan)[None]
         for action in chunk:
             record.qpos.append(obs["qpos"])
             record.action.append(action)
@@ -173,6 +200,24 @@ def rollout(
             if truncated or step >= max_steps:
                 break
     return completed, record
+
+
+STILL_WINDOW = 60  # steps over which an arm that has stopped moving is told from one still working
+STILL_JOINT_CHANGE = 0.05  # rad: below this summed change of the arm's joints it is "still"
+
+
+def where_stopped(env: KitchenEnv, prompted: Sequence[str], completed: Sequence[str], record: RolloutRecord) -> dict:
+    """Where a rollout ended: the first prompted sub-task not done in order (None when all were),
+    its distance to done in the final state, and whether the arm still moved over the last
+    STILL_WINDOW steps (stuck, or still trying)."""
+    done_in_order = in_order_completed(prompted, completed)
+    if done_in_order == len(prompted):
+        return {"task": None, "distance": 0.0, "arm_moving": False}
+    task = prompted[done_in_order]
+    states = record.sim_state[-STILL_WINDOW:]
+    change = float(np.abs(states[-1][:7] - states[0][:7]).sum()) if states else 0.0  # the arm's 7 joints lead qpos
+    return {"task": task, "distance": round(task_distance(task, env.data.qpos), 3),
+            "arm_moving": change > STILL_JOINT_CHANGE}
 
 
 def prompt_skill(

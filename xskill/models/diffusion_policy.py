@@ -1,11 +1,11 @@
 """Skill-conditioned diffusion policy pi(a_t..t+H | o_{t-To+1..t}, c_t).
 
 Training adds DDPM noise to a normalised action chunk and regresses the noise (`prediction:
-epsilon`, Chi et al.) or the clean chunk (`sample`); inference runs DDIM with few steps (same
-betas) for real-time control. The condition is the features of the last `obs_horizon`
-observations ++ the skill condition c_t, which `policy.condition` picks: the skill vector z
-(XSkill), a one-hot of the current sub-task over `tasks` (the upper bound a perfect skill channel
-gives), or nothing. The action chunk is aligned as in diffusion_policy: it starts at the oldest
+epsilon`, Chi et al.) or the clean chunk (`sample`), with a 1-D U-Net or an MLP denoiser
+(`network`); inference runs DDIM with few steps (same betas) for real-time control. The
+condition is the features of the last `obs_horizon` observations ++ the skill condition c_t,
+which `policy.condition` picks: the skill vector z (XSkill), a one-hot of the current sub-task
+over `tasks` (the upper bound a perfect skill channel gives), or nothing. The action chunk is aligned as in diffusion_policy: it starts at the oldest
 observed step t-To+1, so the actions to execute now are the slice from index To-1. With
 `relative_actions` (absolute joint-position targets, as in the kitchen) the model works on the
 chunk minus the latest observed joint positions: holding still is 0, and the network learns the
@@ -27,6 +27,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from xskill.config import PolicyParams
+from xskill.models.mlp_denoiser import MlpDenoiser
 from xskill.models.normalizer import MinMaxNormalizer
 from xskill.models.obs_encoder import make_obs_encoder
 from xskill.models.unet1d import ConditionalUnet1D
@@ -62,7 +63,10 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         self.obs_encoder = make_obs_encoder(params.obs, self.obs_shapes, params.image_feature)
         self.action_normalizer = MinMaxNormalizer(action_dim)
         cond_dim = params.obs_horizon * self.obs_encoder.out_dim + z_dim
-        self.model = ConditionalUnet1D(action_dim, cond_dim, params.down_dims, params.kernel, params.groups)
+        if params.network == "mlp":
+            self.model = MlpDenoiser(action_dim, params.pred_horizon, cond_dim, params.mlp_width, params.mlp_depth)
+        else:
+            self.model = ConditionalUnet1D(action_dim, cond_dim, params.down_dims, params.kernel, params.groups)
         schedule = dict(
             num_train_timesteps=params.train_timesteps,
             beta_schedule=BETA_SCHEDULE,
@@ -138,10 +142,12 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         z: torch.Tensor,
         generator: torch.Generator | None = None,
         inference_steps: int | None = None,
+        horizon: int | None = None,
     ) -> torch.Tensor:
-        """obs (B, To, ...), z (B, D) -> (B, action_horizon, A) unnormalised actions from the current step.
+        """obs (B, To, ...), z (B, D) -> (B, horizon, A) unnormalised actions from the current step.
 
         inference_steps: DDIM steps, the profile's `inference_steps` unless given (latency trade-off).
+        horizon: how many actions, `action_horizon` unless given (at most `future_steps`).
         """
         cond = self.condition(obs, z)
         shape = (cond.shape[0], self.params.pred_horizon, self.action_dim)
@@ -156,4 +162,9 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         if self.params.relative_actions:
             actions = actions + obs[RELATIVE_TO][:, -1:].float()
         start = self.params.obs_horizon - 1
-        return actions[:, start : start + self.params.action_horizon]
+        return actions[:, start : start + (horizon or self.params.action_horizon)]
+
+    @property
+    def future_steps(self) -> int:
+        """How many actions from the current step a chunk holds."""
+        return self.params.pred_horizon - self.params.obs_horizon + 1

@@ -27,7 +27,7 @@ from xskill.io.teleop_log import TeleopLogWriter
 from xskill.sim import kitchen
 from xskill.sim.motion import TeleopVariation
 from xskill.sim.render import SceneRenderer
-from xskill.sim.teleop import demonstrate
+from xskill.sim.teleop import Demonstration, demonstrate
 
 TASK_NAMES = tuple(kitchen.TASKS)
 ROBOT_JOINT_NAMES = [f"panda0_joint{i}" for i in range(1, 8)] + ["panda0_finger_joint1", "panda0_finger_joint2"]
@@ -73,9 +73,9 @@ def _renderer(profile: Profile) -> SceneRenderer:
     return _RENDERERS[key]
 
 
-def collect_slot(job: tuple[Slot, Profile, Path]) -> dict:
-    """Attempts one slot until success or the attempt budget; writes the log; returns the attempts."""
-    slot, profile, folder = job
+def demonstrate_slot(slot: Slot, profile: Profile) -> tuple[Demonstration | None, list[dict]]:
+    """Physics only: the slot's attempts until one succeeds or the attempt budget is spent; returns
+    the successful demonstration (None if none) and every attempt's sub-task records."""
     params = profile.collect
     # Prompts are clean: they show the task, the training demonstrations also show recoveries.
     noise = params.action_noise if slot.split == "train" else 0.0
@@ -87,13 +87,19 @@ def collect_slot(job: tuple[Slot, Profile, Path]) -> dict:
                            variation=variation, stuck_steps=params.stuck_steps)
         attempts += [{"episode_id": slot.episode_id, "attempt": attempt, **asdict(a)} for a in demo.task_attempts]
         if demo.success:
-            result = {"attempts": attempts, "success": True, "steps": len(demo.action)}
-            # The attempts first, then the log: a log on disk always has its attempts beside it.
-            (folder / f"{slot.episode_id}.attempts.json").write_text(json.dumps(result))
-            write_demo_log(folder / f"{slot.episode_id}.mcap", slot, slot.seed + attempt, demo, profile)
-            return result
-    result = {"attempts": attempts, "success": False, "steps": 0}
+            return demo, attempts
+    return None, attempts
+
+
+def collect_slot(job: tuple[Slot, Profile, Path]) -> dict:
+    """Attempts one slot until success or the attempt budget; writes the log; returns the attempts."""
+    slot, profile, folder = job
+    demo, attempts = demonstrate_slot(slot, profile)
+    result = {"attempts": attempts, "success": demo is not None, "steps": 0 if demo is None else len(demo.action)}
+    # The attempts first, then the log: a log on disk always has its attempts beside it.
     (folder / f"{slot.episode_id}.attempts.json").write_text(json.dumps(result))
+    if demo is not None:
+        write_demo_log(folder / f"{slot.episode_id}.mcap", slot, demo.seed, demo, profile)
     return result
 
 

@@ -73,6 +73,19 @@ def robot_episodes(ctx: StageContext, kind: str, split: str = "train") -> tuple[
     return records, episodes
 
 
+def demonstration_episode(index: int, tasks: list[str], task_ends: list[int], arrays: dict[str, np.ndarray],
+                          fps: float) -> tuple[EpisodeRecord, dict]:
+    """A physics-only demonstration (its "qpos", "object_qpos" and "action" arrays, the sub-tasks
+    and the steps they were done at) as robot_episodes gives a run's episode, with 'state'
+    observations and no z: for training a policy without collect and ingest (the policy lab, tests)."""
+    length = len(arrays["action"])
+    record = EpisodeRecord(id=f"demo-{index:04d}", embodiment="robot", index=index, source="", source_sha256="",
+                           fps=fps, length=length, tasks=list(tasks), task_ends=list(task_ends))
+    obs = {k: arrays[k].astype(np.float32) for k in ("qpos", "object_qpos")}
+    episode = {"obs": obs, "action": arrays["action"].astype(np.float32), "z": np.zeros((length, 0), np.float32)}
+    return record, episode
+
+
 def z_index(source_index: np.ndarray, length: int) -> np.ndarray:
     """For each control step, the latest training frame whose source frame is not after it."""
     return np.clip(np.searchsorted(source_index, np.arange(length), side="right") - 1, 0, len(source_index) - 1)

@@ -1,0 +1,202 @@
+"""The policy lab: the fast inner loop for the low-level policy, without a run folder or rendering.
+
+    python bench/policy_lab.py demos --profile kitchen [--set collect.action_noise=0.05]
+    python bench/policy_lab.py train NAME --profile kitchen [--set policy.execution=ensemble ...]
+    python bench/policy_lab.py table
+
+`demos` runs the profile's training slots with physics only (the collect stage's scripted
+operator and retries, no render) and caches them under the lab folder, keyed by the profile's
+sim, collect and seed. `train` trains the project's task-conditioned policy (policy-train's loop
+and conditioning; `policy.condition` is set to `task`) on those demonstrations, then rolls it
+out on the first held-out order and on each of its sub-tasks alone from the start pose, with the
+profile's evaluation noise, seeds and step limit. For every rollout it records where it stopped:
+the first sub-task not done in order, its distance to done, and whether the arm still moved.
+Each result is one line of `results.jsonl`; `table` prints them as README's markdown table.
+A second `train` with the same NAME and settings resumes or reuses the checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import time
+from collections import Counter
+from multiprocessing import Pool
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from xskill.config import Profile, load_profile
+from xskill.eval.metrics import summarise_rollouts
+from xskill.eval.rollout import ObservationSpec, TaskSkill, rollout, where_stopped
+from xskill.io.tables import EpisodeRecord
+from xskill.sim.kitchen import CONTROL_TIMESTEP, KitchenEnv
+from xskill.stages.collect import demonstrate_slot, plan_slots
+from xskill.stages.inputs import demonstration_episode
+from xskill.stages.policy_train import with_condition
+from xskill.train.policy import train_policy
+
+DEFAULT_LAB = Path("runs/policy-lab")
+DEMO_KEYS = ("qpos", "object_qpos", "action")  # what demonstration_episode reads
+
+
+def demo_key(profile: Profile) -> str:
+    """What the demonstrations depend on: the seed, the simulator and the collect settings."""
+    identity = {"seed": profile.seed, "sim": profile.sim.model_dump(mode="json"),
+                "collect": profile.collect.model_dump(mode="json")}
+    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def _demonstrate(job) -> dict | None:
+    slot, profile = job
+    demo, _ = demonstrate_slot(slot, profile)
+    if demo is None:
+        return None
+    ends = [step for step, _, kind in demo.events if kind == "done"]
+    return {"order": list(slot.order), "task_ends": ends, **{k: getattr(demo, k) for k in DEMO_KEYS}}
+
+
+def make_demos(profile: Profile, lab: Path) -> Path:
+    """The profile's training demonstrations (physics only), cached as one npz (no pickle)."""
+    path = lab / "demos" / f"{profile.name}-{demo_key(profile)}.npz"
+    if path.exists():
+        return path
+    slots = [s for s in plan_slots(profile) if s.split == "train"]
+    started = time.perf_counter()
+    demos = []
+    with Pool(max(1, profile.engine.workers)) as pool:
+        for i, demo in enumerate(pool.imap(_demonstrate, [(s, profile) for s in slots], chunksize=2), 1):
+            demos.append(demo)
+            print(f"\rdemos: {i}/{len(slots)}", end="", flush=True)
+    demos = [d for d in demos if d is not None]
+    seconds = time.perf_counter() - started
+    print(f"\n{len(demos)} of {len(slots)} slots demonstrated, {sum(len(d['action']) for d in demos)} steps, {seconds:.0f} s")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".partial.npz")
+    np.savez_compressed(
+        tmp, lengths=np.array([len(d["action"]) for d in demos]),
+        meta=np.array(json.dumps({"orders": [d["order"] for d in demos], "task_ends": [d["task_ends"] for d in demos],
+                                  "seconds": seconds})),
+        **{k: np.concatenate([d[k] for d in demos]).astype(np.float32) for k in DEMO_KEYS})
+    os.replace(tmp, path)
+    return path
+
+
+def load_demos(path: Path, fps: float) -> tuple[list[EpisodeRecord], list[dict]]:
+    """The cached demonstrations as policy-train's inputs: episode records and episodes."""
+    with np.load(path, allow_pickle=False) as data:
+        meta = json.loads(str(data["meta"]))
+        bounds = np.concatenate([[0], np.cumsum(data["lengths"])])
+        arrays = {k: data[k] for k in DEMO_KEYS}
+    pairs = [demonstration_episode(i, order, ends, {k: v[bounds[i] : bounds[i + 1]] for k, v in arrays.items()}, fps)
+             for i, (order, ends) in enumerate(zip(meta["orders"], meta["task_ends"], strict=True))]
+    return [record for record, _ in pairs], [episode for _, episode in pairs]
+
+
+def evaluate(policy, profile: Profile, orders: list[list[str]], rollouts: int) -> dict:
+    """Rollouts of each prompted order: the summary and where every failed rollout stopped."""
+    env = KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
+                     max_steps=profile.eval.max_steps)
+    spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
+    results = {}
+    for order in orders:
+        started, done, stops = time.perf_counter(), [], []
+        for r in range(rollouts):
+            completed, record = rollout(env, policy, TaskSkill(policy, order), spec, profile.eval.seed + r,
+                                        profile.eval.max_steps)
+            done.append(completed)
+            stops.append(where_stopped(env, order, completed, record))
+        summary = summarise_rollouts([order] * rollouts, done)
+        failed = [s for s in stops if s["task"] is not None]
+        results[">".join(order)] = {
+            "score": round(summary["score"], 3), "full_success": round(summary["full_success"], 3),
+            "per_task": {t: round(v, 2) for t, v in summary["per_task"].items()},
+            "stopped_at": dict(Counter(f"{s['task']}:{'moving' if s['arm_moving'] else 'still'}" for s in failed)),
+            "median_distance": round(float(np.median([s["distance"] for s in failed])), 3) if failed else None,
+            "eval_s": round(time.perf_counter() - started)}
+    return results
+
+
+def train(args) -> None:
+    profile = load_profile(args.profile, [*args.set, "policy.condition=task"])
+    records, episodes = load_demos(make_demos(profile, args.lab), 1.0 / CONTROL_TIMESTEP)
+    episodes, tasks = with_condition(records, episodes, "task")
+    workdir = args.lab / "train" / args.name
+    started = time.perf_counter()
+
+    def progress(step, total, row):
+        if step % 500 == 0 or step == total:
+            print(f"{args.name}: step {step}/{total} loss {row['loss']:.4f} ({row['train_s']:.0f} s)", flush=True)
+
+    policy, curve = train_policy(episodes, profile.policy, workdir, "cpu", seed=profile.seed, progress=progress,
+                                 tasks=tasks)
+    last = curve.rows[-1]
+    held_out = list(profile.collect.held_out_orders[0])
+    orders = [held_out] + ([[t] for t in held_out] if args.subtasks else [])
+    for execution in args.execute or [execution_name(profile.policy)]:
+        kind, _, horizon = execution.partition(":")
+        update = {"execution": kind} | ({"action_horizon": int(horizon)} if horizon else {})
+        policy.params = profile.policy.model_copy(update=update)  # execution only: the weights stay
+        row = {"name": args.name, "execution": execution_name(policy.params), "profile": profile.name, "set": args.set,
+               "demos": len(episodes), "steps": int(last["step"]), "train_s": round(float(last["train_s"])),
+               "final_loss": round(float(last["loss"]), 5), "threads": torch.get_num_threads(),
+               "rollouts": args.rollouts, "obs_noise": profile.eval.obs_noise, "max_steps": profile.eval.max_steps,
+               "orders": evaluate(policy, profile, orders, args.rollouts),
+               "seconds_so_far": round(time.perf_counter() - started)}
+        with open(args.lab / "results.jsonl", "a") as f:
+            f.write(json.dumps(row) + "\n")
+        print(json.dumps(row, indent=1), flush=True)
+
+
+def execution_name(params) -> str:
+    return "ensemble" if params.execution == "ensemble" else f"chunks:{params.action_horizon}"
+
+
+def table(args) -> None:
+    rows = [json.loads(line) for line in (args.lab / "results.jsonl").read_text().splitlines() if line.strip()]
+    print("| name | settings (--set) | execution | demos | steps | train s | held-out order: score / full | "
+          "per sub-task | each sub-task alone | failed rollouts stopped at |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for row in rows:
+        held_out, *alone = row["orders"].items()
+        name, result = held_out
+        per_task = " / ".join(f"{v:.0%}" for v in result["per_task"].values())
+        alone_text = " / ".join(f"{r['score']:.0%}" for _, r in alone) or "-"
+        stops = ", ".join(f"{k} {v}" for k, v in sorted(result["stopped_at"].items(), key=lambda kv: -kv[1]))
+        print(f"| {row['name']} | {' '.join(row['set']) or '-'} | {row['execution']} | {row['demos']} | {row['steps']} | {row['train_s']} | "
+              f"{result['score']:.3f} / {result['full_success']:.2f} | {per_task} | {alone_text} | {stops or '-'} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--lab", type=Path, default=DEFAULT_LAB, help="the lab's folder (demos, checkpoints, results)")
+    commands = parser.add_subparsers(dest="command", required=True)
+    demos = commands.add_parser("demos", help="generate and cache a profile's physics-only demonstrations")
+    trainer = commands.add_parser("train", help="train a task-conditioned policy and roll it out")
+    trainer.add_argument("name", help="names the checkpoint folder and the results row")
+    for sub in (demos, trainer):
+        sub.add_argument("--profile", default="kitchen")
+        sub.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a profile override (repeatable)")
+    trainer.add_argument("--rollouts", type=int, default=20, help="rollouts per prompted order")
+    trainer.add_argument("--no-subtasks", dest="subtasks", action="store_false",
+                         help="roll out the held-out order only, not each of its sub-tasks alone")
+    trainer.add_argument("--threads", type=int, default=1, help="torch threads (one core per configuration)")
+    trainer.add_argument("--execute", nargs="+", metavar="EXECUTION",
+                         help="evaluate the trained policy with each: ensemble, chunks:H (H actions per chunk); "
+                              "default: the profile's policy.execution")
+    commands.add_parser("table", help="print results.jsonl as a markdown table")
+    args = parser.parse_args()
+    if args.command == "demos":
+        make_demos(load_profile(args.profile, args.set), args.lab)
+    elif args.command == "train":
+        torch.set_num_threads(args.threads)
+        train(args)
+    else:
+        table(args)
+
+
+if __name__ == "__main__":
+    main()

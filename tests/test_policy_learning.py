@@ -1,0 +1,66 @@
+"""The policy in the kitchen: a short training on physics-only demonstrations of one sub-task
+gives a diffusion policy that does it from the start pose; and the execution pieces alone."""
+
+import numpy as np
+import pytest
+
+from xskill.config import PolicyParams
+from xskill.eval.rollout import (
+    ObservationSpec,
+    RolloutRecord,
+    TaskSkill,
+    TemporalEnsemble,
+    rollout,
+    where_stopped,
+)
+from xskill.sim.kitchen import CONTROL_TIMESTEP, KitchenEnv
+from xskill.sim.teleop import demonstrate
+from xskill.stages.inputs import demonstration_episode
+from xskill.stages.policy_train import with_condition
+from xskill.train.policy import train_policy
+
+TASK = "microwave"
+MAX_STEPS = 120  # the operator needs ~55-65 steps
+SPEC = ObservationSpec("state", 0, 0)
+
+
+def test_temporal_ensemble_weights_each_plan_by_its_age():
+    ensemble = TemporalEnsemble(decay=np.log(2))  # a plan one step older weighs half
+    first = ensemble.action(0, np.array([[0.0], [10.0], [20.0]]))
+    assert first == pytest.approx([0.0])
+    second = ensemble.action(1, np.array([[4.0], [4.0], [4.0]]))  # this step: 10 (age 1), 4 (age 0)
+    assert second == pytest.approx([(0.5 * 10 + 4) / 1.5])
+    ensemble.action(2, np.array([[1.0], [1.0], [1.0]]))
+    fourth = ensemble.action(3, np.array([[7.0], [7.0], [7.0]]))  # the step-0 plan ended at step 2
+    assert len(ensemble.chunks) == 3 and fourth == pytest.approx([(0.25 * 4 + 0.5 * 1 + 7) / 1.75])
+
+
+def test_where_stopped_names_the_first_prompted_task_left():
+    env = KitchenEnv(render_size=None)
+    env.reset(seed=0)
+    still = RolloutRecord(sim_state=[env.get_sim_state()] * 60)
+    stop = where_stopped(env, ["microwave", "kettle"], ["kettle"], still)
+    assert stop["task"] == "microwave" and stop["distance"] > 0.1 and not stop["arm_moving"]
+    assert where_stopped(env, ["kettle"], ["microwave", "kettle"], still)["task"] is None
+
+
+def test_a_short_training_opens_the_microwave(tmp_path, one_thread):
+    """16 demonstrations, 2000 steps of an MLP denoiser (~40 s of one core). Measured: temporal
+    ensembling opened it in 8 of 8 rollouts (seeds 0-7), chunks of 8 in 4 of 8, so the check
+    uses ensembling."""
+    pairs = []
+    for i in range(16):
+        demo = demonstrate((TASK,), seed=100 + i, max_steps=MAX_STEPS)
+        assert demo.success
+        ends = [step for step, _, kind in demo.events if kind == "done"]
+        arrays = {"qpos": demo.qpos, "object_qpos": demo.object_qpos, "action": demo.action}
+        pairs.append(demonstration_episode(i, list(demo.task_order), ends, arrays, 1.0 / CONTROL_TIMESTEP))
+    episodes, tasks = with_condition([r for r, _ in pairs], [e for _, e in pairs], "task")
+    params = PolicyParams(condition="task", network="mlp", mlp_width=256, mlp_depth=3, prediction="sample",
+                          relative_actions=True, lr=1e-3, warmup_steps=50, batch=128, epochs=250, obs_noise=0.01,
+                          checkpoint_every=100_000, execution="ensemble")
+    policy, curve = train_policy(episodes, params, tmp_path, "cpu", seed=0, tasks=tasks)
+    assert curve.rows[-1]["loss"] < 0.1 * curve.rows[0]["loss"]
+    env = KitchenEnv(render_size=None, obs_noise=0.01, max_steps=MAX_STEPS)
+    done = [rollout(env, policy, TaskSkill(policy, [TASK]), SPEC, seed, MAX_STEPS)[0] for seed in range(3)]
+    assert sum(d == [TASK] for d in done) >= 2, f"completed {done}"

@@ -1,7 +1,7 @@
-"""A trained policy executed with other action horizons (actions run per predicted chunk before
-replanning), without retraining: the horizon is used only at execution. Rollouts of the run's
-first held-out order with the policy's own skill source for `task` and `none` policies, the
-evaluate stage's seeds and settings.
+"""A trained policy executed in chunks of other action horizons (actions run per predicted chunk
+before replanning; also for a policy whose profile ensembles), without retraining: the horizon is
+used only at execution. Rollouts of the run's first held-out order with the policy's own skill
+source for `task` and `none` policies, the evaluate stage's seeds and settings.
 
     python bench/bench_action_horizon.py --run runs/kitchen-task --horizons 8,15 --rollouts 50
 
@@ -43,7 +43,7 @@ def main() -> None:
         limit = policy.params.pred_horizon - policy.params.obs_horizon + 1
         if not 1 <= horizon <= limit:
             raise SystemExit(f"action horizon {horizon}: must be 1-{limit} for this policy (pred_horizon - obs_horizon + 1)")
-        policy.params = policy.params.model_copy(update={"action_horizon": horizon})
+        policy.params = policy.params.model_copy(update={"action_horizon": horizon, "execution": "chunks"})
         skill = prompt_skill(policy, prompted)
         started = time.perf_counter()
         scores = rollout_scores(env, policy, skill, spec, seeds, profile.eval.max_steps, prompted)

@@ -137,8 +137,9 @@ def train(args) -> None:
     held_out = list(profile.collect.held_out_orders[0])
     orders = [held_out] + ([[t] for t in held_out] if args.subtasks else [])
     for execution in args.execute or [execution_name(profile.policy)]:
-        kind, _, horizon = execution.partition(":")
-        update = {"execution": kind} | ({"action_horizon": int(horizon)} if horizon else {})
+        kind, _, value = execution.partition(":")
+        update = {"execution": kind} | ({} if not value else {"ensemble_decay": float(value)} if kind == "ensemble"
+                                        else {"action_horizon": int(value)})
         policy.params = profile.policy.model_copy(update=update)  # execution only: the weights stay
         row = {"name": args.name, "execution": execution_name(policy.params), "profile": profile.name, "set": args.set,
                "demos": len(episodes), "steps": int(last["step"]), "train_s": round(float(last["train_s"])),
@@ -152,7 +153,7 @@ def train(args) -> None:
 
 
 def execution_name(params) -> str:
-    return "ensemble" if params.execution == "ensemble" else f"chunks:{params.action_horizon}"
+    return f"ensemble:{params.ensemble_decay:g}" if params.execution == "ensemble" else f"chunks:{params.action_horizon}"
 
 
 def table(args) -> None:
@@ -163,7 +164,7 @@ def table(args) -> None:
     for row in rows:
         held_out, *alone = row["orders"].items()
         name, result = held_out
-        per_task = " / ".join(f"{v:.0%}" for v in result["per_task"].values())
+        per_task = ", ".join(f"{t} {result['per_task'][t]:.0%}" for t in name.split(">"))
         alone_text = " / ".join(f"{r['score']:.0%}" for _, r in alone) or "-"
         stops = ", ".join(f"{k} {v}" for k, v in sorted(result["stopped_at"].items(), key=lambda kv: -kv[1]))
         print(f"| {row['name']} | {' '.join(row['set']) or '-'} | {row['execution']} | {row['demos']} | {row['steps']} | {row['train_s']} | "
@@ -185,7 +186,7 @@ def main() -> None:
                          help="roll out the held-out order only, not each of its sub-tasks alone")
     trainer.add_argument("--threads", type=int, default=1, help="torch threads (one core per configuration)")
     trainer.add_argument("--execute", nargs="+", metavar="EXECUTION",
-                         help="evaluate the trained policy with each: ensemble, chunks:H (H actions per chunk); "
+                         help="evaluate the trained policy with each: ensemble[:DECAY], chunks:H (H actions per chunk); "
                               "default: the profile's policy.execution")
     commands.add_parser("table", help="print results.jsonl as a markdown table")
     args = parser.parse_args()

@@ -45,15 +45,24 @@ sat:
   batch: 256
 policy:
   obs: state
-  # The CPU setting (README, "Deviations" and "The `kitchen` run"): the clean chunk at lr 1e-3,
-  # as offsets from the observed joints, U-Net 32/64/128 (~0.26 s a step of 256 on one core).
+  # The policy lab's recipe (README, "The policy lab"): an MLP denoiser (3 x 512) predicting the
+  # clean chunk of offsets from the observed joints at lr 1e-3, ~19k steps of 256 (~16 min of one
+  # core), executed with temporal ensembling: a new chunk every step, this step's actions of the
+  # overlapping chunks averaged with weights exp(-0.2 x age). Given the true sub-task it scored
+  # 0.60 on the held-out order in the lab, against 0.44 for the same weights in chunks of 8 and 0.10
+  # for the earlier U-Net 32/64/128 in chunks of 8 (kitchen-task).
+  network: mlp
+  mlp_width: 512
+  mlp_depth: 3
   prediction: sample
   relative_actions: true
-  down_dims: [32, 64, 128]
   lr: 1.0e-3
-  epochs: 30
+  warmup_steps: 500
+  epochs: 100
   batch: 256
-  eval_every: 1000
+  execution: ensemble
+  ensemble_decay: 0.2
+  eval_every: 2000
   eval_rollouts: 4
 eval:
   max_steps: 480

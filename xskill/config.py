@@ -195,7 +195,7 @@ class PolicyParams(Section):
     execution: Literal["chunks", "ensemble"] = Field(
         "chunks", description="chunks: execute action_horizon actions of a chunk, then replan; ensemble: a new chunk "
         "every step, the overlapping chunks' actions for this step averaged (temporal ensembling)")
-    ensemble_decay: float = Field(0.1, ge=0, description="ensemble: a chunk's weight is exp(-decay x its age in steps)")
+    ensemble_decay: float = Field(0.2, ge=0, description="ensemble: a chunk's weight is exp(-decay x its age in steps)")
     network: Literal["unet", "mlp"] = Field(
         "unet", description="the denoiser: a 1-D FiLM U-Net (down_dims, kernel, groups) or an MLP (mlp_width, mlp_depth)")
     down_dims: tuple[int, ...] = (256, 512, 1024)

@@ -41,6 +41,7 @@ from xskill.train.policy import train_policy
 
 DEFAULT_LAB = Path("runs/policy-lab")
 DEMO_KEYS = ("qpos", "object_qpos", "action")  # what demonstration_episode reads
+STATE_KEYS = ("qpos", "object_qpos")
 
 
 def demo_key(profile: Profile) -> str:
@@ -124,6 +125,8 @@ def train(args) -> None:
     profile = load_profile(args.profile, [*args.set, "policy.condition=task"])
     records, episodes = load_demos(make_demos(profile, args.lab), 1.0 / CONTROL_TIMESTEP)
     episodes, tasks = with_condition(records, episodes, "task")
+    # What the policy sees: its encoder reads only the keys it was trained on (rollouts offer all)
+    episodes = [ep | {"obs": {k: ep["obs"][k] for k in args.obs_keys}} for ep in episodes]
     workdir = args.lab / "train" / args.name
     started = time.perf_counter()
 
@@ -141,7 +144,8 @@ def train(args) -> None:
         update = {"execution": kind} | ({} if not value else {"ensemble_decay": float(value)} if kind == "ensemble"
                                         else {"action_horizon": int(value)})
         policy.params = profile.policy.model_copy(update=update)  # execution only: the weights stay
-        row = {"name": args.name, "execution": execution_name(policy.params), "profile": profile.name, "set": args.set,
+        row = {"name": args.name, "execution": execution_name(policy.params), "profile": profile.name,
+               "set": args.set + ([f"obs={'+'.join(args.obs_keys)}"] if args.obs_keys != list(STATE_KEYS) else []),
                "demos": len(episodes), "steps": int(last["step"]), "train_s": round(float(last["train_s"])),
                "final_loss": round(float(last["loss"]), 5), "threads": torch.get_num_threads(),
                "rollouts": args.rollouts, "obs_noise": profile.eval.obs_noise, "max_steps": profile.eval.max_steps,
@@ -185,6 +189,8 @@ def main() -> None:
     trainer.add_argument("--no-subtasks", dest="subtasks", action="store_false",
                          help="roll out the held-out order only, not each of its sub-tasks alone")
     trainer.add_argument("--threads", type=int, default=1, help="torch threads (one core per configuration)")
+    trainer.add_argument("--obs-keys", nargs="+", default=list(STATE_KEYS), choices=STATE_KEYS,
+                         help="the state observations the policy sees (default: both)")
     trainer.add_argument("--execute", nargs="+", metavar="EXECUTION",
                          help="evaluate the trained policy with each: ensemble[:DECAY], chunks:H (H actions per chunk); "
                               "default: the profile's policy.execution")

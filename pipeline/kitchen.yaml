@@ -46,22 +46,22 @@ sat:
 policy:
   obs: state
   # The policy lab's recipe (README, "The policy lab"): an MLP denoiser (3 x 512) predicting the
-  # clean chunk of offsets from the observed joints at lr 1e-3, ~19k steps of 256 (~16 min of one
-  # core), executed with temporal ensembling: a new chunk every step, this step's actions of the
-  # overlapping chunks averaged with weights exp(-0.2 x age). Given the true sub-task it scored
-  # 0.60 on the held-out order in the lab, against 0.44 for the same weights in chunks of 8 and 0.10
-  # for the earlier U-Net 32/64/128 in chunks of 8 (kitchen-task).
+  # clean chunk of absolute joint targets at lr 1e-3, ~19k steps of 256 (~10-16 min of one core),
+  # executed in chunks of 8. Given the true sub-task it scored 0.84-0.87 on the held-out order in
+  # the lab (50 rollouts, two evaluation seeds; 0.72-0.80 full sequences). Offsets from the
+  # observed joints scored 0.44 in chunks and 0.60 ensembled (they carry the observation noise
+  # into every target of a chunk); the earlier U-Net 32/64/128 scored 0.10.
   network: mlp
   mlp_width: 512
   mlp_depth: 3
   prediction: sample
-  relative_actions: true
+  relative_actions: false
   lr: 1.0e-3
   warmup_steps: 500
   epochs: 100
   batch: 256
-  execution: ensemble
-  ensemble_decay: 0.2
+  execution: chunks
+  action_horizon: 8
   eval_every: 2000
   eval_rollouts: 4
 eval:

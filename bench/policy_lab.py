@@ -11,7 +11,7 @@ and conditioning; `policy.condition` is set to `task`) on those demonstrations, 
 out on the first held-out order and on each of its sub-tasks alone from the start pose, with the
 profile's evaluation noise, seeds and step limit. For every rollout it records where it stopped:
 the first sub-task not done in order, its distance to done, and whether the arm still moved.
-Each result is one line of `results.jsonl`; `table` prints them as README's markdown table.
+Each result is one line of `results.jsonl`; `table` prints them as a markdown table.
 A second `train` with the same NAME and settings resumes or reuses the checkpoint.
 """
 
@@ -56,8 +56,7 @@ def _demonstrate(job) -> dict | None:
     demo, _ = demonstrate_slot(slot, profile)
     if demo is None:
         return None
-    ends = [step for step, _, kind in demo.events if kind == "done"]
-    return {"order": list(slot.order), "task_ends": ends, **{k: getattr(demo, k) for k in DEMO_KEYS}}
+    return {"order": list(slot.order), "task_ends": demo.task_ends, **{k: getattr(demo, k) for k in DEMO_KEYS}}
 
 
 def make_demos(profile: Profile, lab: Path) -> Path:

@@ -52,9 +52,8 @@ def test_a_short_training_opens_the_microwave(tmp_path, one_thread):
     for i in range(16):
         demo = demonstrate((TASK,), seed=100 + i, max_steps=MAX_STEPS)
         assert demo.success
-        ends = [step for step, _, kind in demo.events if kind == "done"]
         arrays = {"qpos": demo.qpos, "object_qpos": demo.object_qpos, "action": demo.action}
-        pairs.append(demonstration_episode(i, list(demo.task_order), ends, arrays, 1.0 / CONTROL_TIMESTEP))
+        pairs.append(demonstration_episode(i, list(demo.task_order), demo.task_ends, arrays, 1.0 / CONTROL_TIMESTEP))
     episodes, tasks = with_condition([r for r, _ in pairs], [e for _, e in pairs], "task")
     params = PolicyParams(condition="task", network="mlp", mlp_width=256, mlp_depth=3, prediction="sample",
                           relative_actions=True, lr=1e-3, warmup_steps=50, batch=128, epochs=250, obs_noise=0.01,

@@ -5,10 +5,10 @@ epsilon`, Chi et al.) or the clean chunk (`sample`), with a 1-D U-Net or an MLP 
 (`network`); inference runs DDIM with few steps (same betas) for real-time control. The
 condition is the features of the last `obs_horizon` observations ++ the skill condition c_t,
 which `policy.condition` picks: the skill vector z (XSkill), a one-hot of the current sub-task
-over `tasks` (the upper bound a perfect skill channel gives), or nothing. The action chunk is aligned as in diffusion_policy: it starts at the oldest
-observed step t-To+1, so the actions to execute now are the slice from index To-1. With
-`relative_actions` (absolute joint-position targets, as in the kitchen) the model works on the
-chunk minus the latest observed joint positions: holding still is 0, and the network learns the
+over `tasks` (the upper bound a perfect skill channel gives), or nothing. The action chunk is
+aligned as in diffusion_policy: it starts at the oldest observed step t-To+1, so the actions to
+execute now are the slice from index To-1. With `relative_actions` (for absolute joint-position
+targets) the model works on the chunk minus the latest observed joint positions: holding still is 0, and the network learns the
 motion rather than re-deriving where the arm is from its FiLM condition.
 
 Normalisers (low-dim obs in the encoder, actions here) are buffers of the module, so a saved

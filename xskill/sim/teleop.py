@@ -56,6 +56,11 @@ class Demonstration:
     def __len__(self) -> int:
         return len(self.action)
 
+    @property
+    def task_ends(self) -> list[int]:
+        """The step each sub-task was done at, in order (an episode record's task_ends)."""
+        return [step for step, _, kind in self.events if kind == "done"]
+
 
 class _Recorder:
     def __init__(self):

@@ -99,15 +99,15 @@ def collect_slot(job: tuple[Slot, Profile, Path]) -> dict:
     # The attempts first, then the log: a log on disk always has its attempts beside it.
     (folder / f"{slot.episode_id}.attempts.json").write_text(json.dumps(result))
     if demo is not None:
-        write_demo_log(folder / f"{slot.episode_id}.mcap", slot, demo.seed, demo, profile)
+        write_demo_log(folder / f"{slot.episode_id}.mcap", slot, demo, profile)
     return result
 
 
-def write_demo_log(path: Path, slot: Slot, seed: int, demo, profile: Profile) -> None:
+def write_demo_log(path: Path, slot: Slot, demo: Demonstration, profile: Profile) -> None:
     frames = _renderer(profile).render_states(demo.sim_state)
     quality = [cv2.IMWRITE_JPEG_QUALITY, profile.collect.jpeg_quality]
     meta = {"episode_id": slot.episode_id, "embodiment": "robot", "fps": 1.0 / kitchen.CONTROL_TIMESTEP,
-            "split": slot.split, "tasks": list(slot.order), "seed": seed, "robot": "franka-kitchen-sim"}
+            "split": slot.split, "tasks": list(slot.order), "seed": demo.seed, "robot": "franka-kitchen-sim"}
     tmp = path.with_suffix(".partial")
     writer = TeleopLogWriter(tmp, meta, ROBOT_JOINT_NAMES)
     period = round(kitchen.CONTROL_TIMESTEP * 1e9)

@@ -10,6 +10,7 @@ from xskill.eval.alignment import (
     retrieval_chance,
     retrieval_top1,
     skipped_label_metrics,
+    twin_rank,
 )
 from xskill.eval.results import ablation_table
 
@@ -49,6 +50,39 @@ def test_retrieval_on_separable_clusters_beats_chance():
     assert retrieval_top1(z_q, labels_q, z_r, shuffled) == pytest.approx(chance, abs=0.1)
 
 
+def test_retrieval_with_own_episode_left_out_sees_only_other_episodes():
+    # Each episode's frames sit at their own point; a frame's twin is in the same episode. Labels
+    # are consistent within an episode but the episodes' points say nothing about the label
+    # across episodes, so plain retrieval is perfect and other-episode retrieval is not.
+    rng = np.random.default_rng(0)
+    episodes = np.repeat(np.arange(20), 10)
+    points = rng.standard_normal((20, 8))
+    z = points[episodes] + 0.01 * rng.standard_normal((200, 8))
+    labels = rng.integers(0, 2, 20)[episodes]
+    assert retrieval_top1(z, labels, z + 0.001, labels, block=32) == pytest.approx(1.0)
+    other = retrieval_top1(z, labels, z + 0.001, labels, episodes, episodes, block=32)
+    assert other < 0.8
+    # When the label decides the point, leaving the own episode out loses nothing.
+    z_by_label = points[labels] + 0.01 * rng.standard_normal((200, 8))
+    assert retrieval_top1(z_by_label, labels, z_by_label, labels, episodes, episodes) == pytest.approx(1.0)
+    # A query with no reference outside its own episode is a miss, not a hit.
+    assert retrieval_top1(z[:10], labels[:10], z[:10], labels[:10], episodes[:10], episodes[:10]) == 0.0
+
+
+def test_twin_rank_is_zero_for_copies_and_near_half_for_unrelated_z():
+    rng = np.random.default_rng(0)
+    ref = rng.standard_normal((500, 16))
+    order = rng.permutation(500)
+    twin = order  # query i is ref[order[i]]
+    median, top1 = twin_rank(ref[order] + 0.01 * rng.standard_normal((500, 16)), ref, twin, block=64)
+    assert (median, top1) == (0.0, 1.0)
+    median, top1 = twin_rank(rng.standard_normal((500, 16)), ref, twin)
+    assert 0.4 < median < 0.6 and top1 < 0.02
+    # Queries without a twin (-1) are left out.
+    median, _ = twin_rank(ref[:3], ref, np.array([0, -1, 2]))
+    assert median == 0.0
+
+
 def test_chance_level_formula():
     assert retrieval_chance(np.array([0, 0, 0, 1]), np.array([0, 1])) == pytest.approx(
         0.75 * 0.5 + 0.25 * 0.5
@@ -82,6 +116,15 @@ def test_alignment_metrics_for_aligned_and_misaligned_embodiments():
 
     with pytest.raises(ValueError, match="two embodiments"):
         alignment_metrics(split_ids, z, labels, np.array(["human"] * (2 * n)))
+
+    # With episode ids and source frames: both halves show the same 8 episodes of n / 8 frames,
+    # so every frame has its twin, and other-episode retrieval finds the sub-task elsewhere.
+    episodes = np.tile(np.repeat(np.arange(8), n // 8), 2)
+    frames = np.tile(np.arange(n), 2)
+    twinned = alignment_metrics(labels.clip(0) * 2, z, labels, embodiment, episodes, frames)
+    assert twinned["retrieval_other_episodes/human_to_robot"] == pytest.approx(1.0)
+    assert 0.0 <= twinned["twin_rank/human_to_robot"] < 0.5 and "twin_top1/robot_to_human" in twinned
+    assert "twin_rank/human_to_robot" not in alignment_metrics(labels.clip(0) * 2, z, labels, embodiment, episodes)
 
 
 def test_ablation_table_rows_and_the_papers_numbers():

@@ -82,11 +82,12 @@ def test_two_processes_train_the_skill_model_as_one(tmp_path):
     # 1 has no rows but must still join the batch mean and Sinkhorn's sums (and draw TCN's pairs).
     # Two iterations: one with frozen prototypes, one that trains them.
     params = small_params(iterations=2, batch_videos=2, freeze_prototypes_iters=1, frames_per_video=8,
-                          center_per_embodiment=True)  # the batch mean of z is all-reduced
+                          center_per_embodiment=True,  # the batch mean of z is all-reduced
+                          embodiment_adversary=0.5)  # its cross-entropy is divided by the whole batch's rows
     one, two = _one_and_two_processes(tmp_path, train_skill_model, synthetic_sources(videos=3, length=30), params,
                                       AUGMENT, seed=1)
     assert [r["step"] for r in two.rows] == list(range(1, 9)) == [r["step"] for r in one.rows]
-    for term in ("loss", "swav", "tcn"):
+    for term in ("loss", "swav", "tcn", "adversary"):
         np.testing.assert_allclose([r[term] for r in two.rows], [r[term] for r in one.rows], rtol=TOLERANCE)
 
 

@@ -51,6 +51,9 @@ def test_tiny_profile_end_to_end(tiny_run):
 
     metrics = json.loads((run / "prototype-cluster" / "metrics.json").read_text())
     assert 0.0 <= metrics["trained"]["nmi"] <= 1.0 and "untrained" in metrics
+    for space in ("trained", "untrained"):  # every sphere frame has its robot twin
+        assert 0.0 <= metrics[space]["twin_rank/human_to_robot"] <= 1.0
+        assert 0.0 <= metrics[space]["retrieval_other_episodes/human_to_robot"] <= 1.0
     results = json.loads((run / "evaluate" / "results.json").read_text())
     assert set(results) == {"same", "cross_x1", "cross_x1.5", "tracked"}
     assert all(0.0 <= c["score"] <= 1.0 for c in results.values())
@@ -58,7 +61,8 @@ def test_tiny_profile_end_to_end(tiny_run):
     assert "| XSkill, paper (K = 128) | 95.8 | 89.4 | 70.2 |" in table_md and "xskill, this run" in table_md
     # the skill-embed and policy-train curves carry their checks: alignment and closed-loop rollouts
     skill_curves = pq.read_table(run / "skill-embed" / "curves.parquet").to_pylist()
-    assert any(r.get("align_retrieval/human_to_robot") is not None for r in skill_curves)
+    assert any(r.get("align_retrieval_other_episodes/human_to_robot") is not None for r in skill_curves)
+    assert any(r.get("align_twin_rank/human_to_robot") is not None for r in skill_curves)
     assert all(r["swav_chance"] > 4.8 for r in skill_curves if r.get("swav") is not None)
     policy_curves = pq.read_table(run / "policy-train" / "curves.parquet").to_pylist()
     assert 0.0 <= policy_curves[-1]["closed_loop_score"] <= 1.0
@@ -67,7 +71,8 @@ def test_tiny_profile_end_to_end(tiny_run):
     assert report.exit_code == 0, report.output
     summary = json.loads((tmp_path / "report" / "summary.json").read_text())
     assert summary["results"] == results and set(summary["stage_seconds"]) == set(load_stages())
-    assert summary["skill_space"]["trained"]["nmi"] == metrics["trained"]["nmi"]
+    for key in ("nmi", "retrieval_other_episodes/human_to_robot", "twin_rank/human_to_robot"):
+        assert summary["skill_space"]["trained"][key] == metrics["trained"][key]
     assert "| XSkill, paper (K = 128) | 95.8 | 89.4 | 70.2 |" in (tmp_path / "report" / "summary.md").read_text()
 
     viz = runner.invoke(app, ["viz", "--run", "tiny", "--runs-dir", str(tmp_path)], catch_exceptions=False)

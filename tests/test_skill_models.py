@@ -35,6 +35,20 @@ def test_encoder_output_depends_on_frame_order():
     assert not torch.allclose(encoder(clips), encoder(clips.flip(1)), atol=1e-5)
 
 
+@pytest.mark.parametrize("clip_input", ["frames", "frames+motion", "motion"])
+def test_motion_input_sees_what_moved_during_the_clip(clip_input):
+    """The same motion over two different static scenes: only the motion token alone is blind to
+    the scene; with the frames too, z still sees it."""
+    torch.manual_seed(0)
+    encoder = SkillEncoder(SkillParams(clip_input=clip_input, **SMALL), image_size=40)
+    moving = torch.zeros(1, 2, 3, 40, 40)
+    moving[0, 1, :, 10:14, 10:14] = 2.0  # a square appears
+    scenes = torch.randn(2, 1, 3, 40, 40)
+    z = encoder(moving + scenes)  # (2 scenes, 2 frames each)
+    assert torch.allclose(z[0], z[1], atol=1e-5) == (clip_input == "motion")
+    assert not torch.allclose(encoder(moving), encoder(moving.flip(1)), atol=1e-5)  # the direction counts
+
+
 def test_encoder_rejects_too_small_images():
     with pytest.raises(ValueError, match="too small"):
         SkillEncoder(SkillParams(**SMALL), image_size=32)
@@ -126,3 +140,22 @@ def test_tcn_ignores_anchors_without_candidates_and_gives_gradients():
     loss = tcn_loss(scores, torch.tensor([[0, 2, 50]]), 4, 12, 3, 0.1, torch.Generator().manual_seed(0))
     loss.backward()
     assert loss.item() > 0 and scores.grad.abs().sum() > 0
+
+
+def test_embodiment_adversary_trains_its_classifier_and_reverses_the_encoders_gradient():
+    from xskill.train.skill_discovery import SkillModel
+
+    torch.manual_seed(0)
+    model = SkillModel(SkillParams(**SMALL, embodiment_adversary=0.5), 40)
+    z = torch.randn(6, 32, requires_grad=True)
+    reversed_logits = model.embodiment_logits(z)
+    reversed_logits.sum().backward()
+    reversed_grad, classifier_grad = z.grad.clone(), model.adversary[0].weight.grad.clone()
+    z.grad = None
+    model.zero_grad()
+    plain = model.adversary(torch.nn.functional.normalize(z, dim=-1)).squeeze(-1)
+    torch.testing.assert_close(reversed_logits, plain)
+    plain.sum().backward()
+    torch.testing.assert_close(reversed_grad, -0.5 * z.grad)  # the encoder is pushed the other way
+    torch.testing.assert_close(classifier_grad, model.adversary[0].weight.grad)  # the classifier is not
+    assert not hasattr(SkillModel(SkillParams(**SMALL), 40), "adversary")

@@ -131,6 +131,11 @@ class SkillParams(Section):
     clip_frames: Literal["all", "first_last"] = Field(
         "first_last", description="which frames of a clip reach the transformer"
     )
+    clip_input: Literal["frames", "frames+motion", "motion"] = Field(
+        "frames",
+        description="what the transformer reads of a clip: its frames, those and the difference of its last and first "
+        "frame, or only that difference (not in the paper; see README)",
+    )
     width: int = Field(256, ge=8, description="frame feature width = transformer width = z size")
     layers: int = Field(8, ge=1)
     heads: int = Field(4, ge=1)
@@ -142,6 +147,10 @@ class SkillParams(Section):
     temperature: float = Field(0.1, gt=0)
     center_per_embodiment: bool = Field(
         False, description="subtract each embodiment's mean z before scoring (not in the paper; see README)"
+    )
+    embodiment_adversary: float = Field(
+        0.0, ge=0,
+        description="weight of the reversed gradient from an embodiment classifier on z (0: none; not in the paper; see README)",
     )
     swav_coef: float = 0.5
     tcn_coef: float = 1.0

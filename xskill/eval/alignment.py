@@ -4,7 +4,13 @@
 - Distribution similarity per sub-task: do human and robot frames of the same sub-task use the
   same prototypes (1 - Jensen-Shannon distance, log base 2: 1 = identical histograms, 0 = disjoint)?
 - Cross-embodiment retrieval: does a human frame's nearest robot frame (cosine on z) do the same
-  sub-task? Reported beside its chance level.
+  sub-task? Reported beside its chance level; and with the query's own episode left out of the
+  references (retrieval_other_episodes). In the simulated kitchen every sphere video is a
+  re-render of a robot episode, so plain retrieval can succeed by finding the same moment of the
+  same episode; on other episodes it must find the same sub-task done in another order.
+- Twin rank: where a frame's twin exists in the other embodiment (the same episode and source
+  frame, as in those re-renders), the twin's rank among all the other embodiment's frames by
+  cosine on z, as a fraction of them (0: the nearest; ~0.5 when z ignores what the frame shows).
 
 Labels are integers; a negative label marks a frame without a known sub-task and is left out.
 """
@@ -46,18 +52,56 @@ def distribution_similarity(p: np.ndarray, q: np.ndarray) -> float:
     return float(1.0 - np.sqrt(max(divergence, 0.0)))
 
 
+def _unit(z: np.ndarray) -> np.ndarray:
+    return z / np.linalg.norm(z, axis=1, keepdims=True).clip(1e-12)
+
+
 def retrieval_top1(
     z_query: np.ndarray,
     labels_query: np.ndarray,
     z_ref: np.ndarray,
     labels_ref: np.ndarray,
+    groups_query: np.ndarray | None = None,
+    groups_ref: np.ndarray | None = None,
     block: int = 1024,
 ) -> float:
-    """Share of queries whose cosine nearest neighbour among the references has the same label."""
-    query = z_query / np.linalg.norm(z_query, axis=1, keepdims=True).clip(1e-12)
-    ref = z_ref / np.linalg.norm(z_ref, axis=1, keepdims=True).clip(1e-12)
-    nearest = np.concatenate([(query[i : i + block] @ ref.T).argmax(1) for i in range(0, len(query), block)])
-    return float(np.mean(labels_ref[nearest] == labels_query))
+    """Share of queries whose cosine nearest neighbour among the references has the same label.
+
+    With groups (e.g. episode ids), a reference in the query's own group is never its neighbour;
+    a query with no reference outside its group counts as a miss.
+    """
+    query, ref = _unit(z_query), _unit(z_ref)
+    nearest = []
+    for i in range(0, len(query), block):
+        similarity = query[i : i + block] @ ref.T
+        if groups_query is not None:
+            similarity[groups_query[i : i + block, None] == groups_ref[None, :]] = -np.inf
+        nearest.append(similarity.argmax(1))
+        nearest[-1][np.isneginf(similarity.max(1))] = -1
+    nearest = np.concatenate(nearest)
+    return float(np.mean((labels_ref[nearest] == labels_query) & (nearest >= 0)))
+
+
+def twin_rank(z_query: np.ndarray, z_ref: np.ndarray, twin: np.ndarray, block: int = 1024) -> tuple[float, float]:
+    """(median rank, share ranked first) of each query's twin among all references by cosine, the
+    rank as a fraction of the references (0: nearest). twin: the twin's reference row, -1 for none."""
+    has_twin = np.flatnonzero(twin >= 0)
+    query, ref = _unit(z_query[has_twin]), _unit(z_ref)
+    ranks = []
+    for i in range(0, len(query), block):
+        similarity = query[i : i + block] @ ref.T
+        own = similarity[np.arange(len(similarity)), twin[has_twin[i : i + block]]]
+        ranks.append((similarity > own[:, None]).sum(1))
+    ranks = np.concatenate(ranks) if ranks else np.zeros(0)
+    return float(np.median(ranks) / len(ref)), float(np.mean(ranks == 0))
+
+
+def twin_rows(episodes_query: np.ndarray, frames_query: np.ndarray, episodes_ref: np.ndarray,
+              frames_ref: np.ndarray) -> np.ndarray:
+    """For each query, the reference row with the same (episode, frame), or -1."""
+    ref_keys = {key: row for row, key in enumerate(zip(episodes_ref.tolist(), frames_ref.tolist(), strict=True))}
+    query_keys = zip(episodes_query.tolist(), frames_query.tolist(), strict=True)
+    return np.array([ref_keys.get(key, -1) for key in query_keys], np.int64)
 
 
 def retrieval_chance(labels_query: np.ndarray, labels_ref: np.ndarray) -> float:
@@ -69,15 +113,23 @@ def retrieval_chance(labels_query: np.ndarray, labels_ref: np.ndarray) -> float:
 
 
 def alignment_metrics(
-    prototype_ids: np.ndarray, z: np.ndarray, labels: np.ndarray, embodiment: np.ndarray
+    prototype_ids: np.ndarray,
+    z: np.ndarray,
+    labels: np.ndarray,
+    embodiment: np.ndarray,
+    episodes: np.ndarray | None = None,
+    frames: np.ndarray | None = None,
 ) -> dict[str, float]:
-    """All metrics for per-frame prototype ids (N,), z (N, D), sub-task labels (N,), embodiment names (N,).
+    """All metrics for per-frame prototype ids (N,), z (N, D), sub-task labels (N,), embodiment
+    names (N,), and optionally episode ids (N,) and source frame numbers (N,).
 
     Exactly two embodiments are expected. Keys: nmi, nmi/<embodiment>, distribution_similarity
     (mean over sub-tasks both embodiments show), distribution_similarity/<label>,
     retrieval/<a>_to_<b> and retrieval_chance/<a>_to_<b> in both directions, shared_prototypes
-    (share of the prototypes in use that both embodiments use). A metric needing labels that an
-    embodiment lacks (unlabelled videos) is left out; `skipped_label_metrics` says which and why.
+    (share of the prototypes in use that both embodiments use). With episodes:
+    retrieval_other_episodes/<a>_to_<b>; with frames too, where frames have twins:
+    twin_rank/<a>_to_<b> and twin_top1/<a>_to_<b>. A metric needing labels that an embodiment
+    lacks (unlabelled videos) is left out; `skipped_label_metrics` says which and why.
     """
     prototype_ids, labels, embodiment = np.asarray(prototype_ids), np.asarray(labels), np.asarray(embodiment)
     names = list(np.unique(embodiment))
@@ -90,9 +142,18 @@ def alignment_metrics(
     if known.any():
         metrics["nmi"] = normalized_mutual_information(prototype_ids[known], labels[known])
     for name in names:
-        frames = known & side[name]
-        if frames.any():
-            metrics[f"nmi/{name}"] = normalized_mutual_information(prototype_ids[frames], labels[frames])
+        rows = known & side[name]
+        if rows.any():
+            metrics[f"nmi/{name}"] = normalized_mutual_information(prototype_ids[rows], labels[rows])
+
+    episodes = None if episodes is None else np.asarray(episodes)
+    if episodes is not None and frames is not None:
+        frames = np.asarray(frames)
+        for a, b in (names, names[::-1]):
+            twin = twin_rows(episodes[side[a]], frames[side[a]], episodes[side[b]], frames[side[b]])
+            if (twin >= 0).any():
+                median, first_share = twin_rank(z[side[a]], z[side[b]], twin)
+                metrics[f"twin_rank/{a}_to_{b}"], metrics[f"twin_top1/{a}_to_{b}"] = median, first_share
 
     first, second = (side[name] & known for name in names)
     if not (first.any() and second.any()):
@@ -102,7 +163,7 @@ def alignment_metrics(
     for label in np.intersect1d(labels[first], labels[second]):
         of_label = labels == label
         histograms = [
-            np.bincount(prototype_ids[frames & of_label], minlength=bins) for frames in (first, second)
+            np.bincount(prototype_ids[rows & of_label], minlength=bins) for rows in (first, second)
         ]
         similarities.append(distribution_similarity(*histograms))
         metrics[f"distribution_similarity/{label}"] = similarities[-1]
@@ -114,6 +175,9 @@ def alignment_metrics(
     ]:
         metrics[f"retrieval/{a}_to_{b}"] = retrieval_top1(z[query], labels[query], z[ref], labels[ref])
         metrics[f"retrieval_chance/{a}_to_{b}"] = retrieval_chance(labels[query], labels[ref])
+        if episodes is not None:
+            metrics[f"retrieval_other_episodes/{a}_to_{b}"] = retrieval_top1(
+                z[query], labels[query], z[ref], labels[ref], episodes[query], episodes[ref])
     return metrics
 
 

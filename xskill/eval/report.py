@@ -21,7 +21,9 @@ from xskill.config import REPO_ROOT
 from xskill.eval.results import PAPER_TABLE_1
 
 SKILL_METRICS = ("nmi", "distribution_similarity", "retrieval/human_to_robot", "retrieval/robot_to_human",
-                 "retrieval_chance/human_to_robot", "shared_prototypes")
+                 "retrieval_other_episodes/human_to_robot", "retrieval_other_episodes/robot_to_human",
+                 "retrieval_chance/human_to_robot", "twin_rank/human_to_robot", "twin_top1/human_to_robot",
+                 "shared_prototypes")
 CONDITION_ROWS = ("same", "cross_x1", "cross_x1.5", "tracked", "task", "none")
 
 

@@ -4,6 +4,11 @@ Each frame goes through a small CNN (the authors' three conv layers) to a `width
 transformer encoder reads a learned summary token followed by the clip's frame tokens, and the
 summary token's output becomes z. Only the frames listed by `clip_offsets` reach the encoder, so
 the data path loads and augments just those.
+
+With `clip_input` "frames+motion" one more token joins them: the same CNN on the difference of
+the clip's last and first frame, where everything that did not move during the clip (the doors a
+task opened minutes ago, the background) cancels and the agent's and the object's motion remain;
+"motion" reads that token alone.
 """
 
 from __future__ import annotations
@@ -80,7 +85,11 @@ class SkillEncoder(nn.Module):
         # knows how far apart the two frames are. The summary token gets none: a constant added to
         # it would dominate its output at initialisation, every clip would get nearly the same z,
         # and training starts in the collapsed state (both losses at chance) it may never leave.
-        positions = sinusoidal_encoding(np.r_[0, self.offsets + 1], width)
+        # The motion token gets position clip_len + 1, after every frame.
+        self.clip_input = params.clip_input
+        token_positions = {"frames": self.offsets + 1, "frames+motion": np.r_[self.offsets + 1, params.clip_len + 1],
+                           "motion": np.array([params.clip_len + 1])}[params.clip_input]
+        positions = sinusoidal_encoding(np.r_[0, token_positions], width)
         positions[0] = 0.0
         self.register_buffer("positions", positions)
         # Pre-norm trains 8 layers without a warm-up; no dropout, the two augmented views are the noise.
@@ -95,7 +104,10 @@ class SkillEncoder(nn.Module):
         batch, frames = clips.shape[:2]
         if frames != len(self.offsets):
             raise ValueError(f"expected {len(self.offsets)} frames per clip, got {frames}")
-        tokens = self.frame_encoder(clips.flatten(0, 1)).unflatten(0, (batch, frames))
+        if self.clip_input != "frames":
+            motion = clips[:, -1:] - clips[:, :1]
+            clips = motion if self.clip_input == "motion" else torch.cat([clips, motion], dim=1)
+        tokens = self.frame_encoder(clips.flatten(0, 1)).unflatten(0, (batch, clips.shape[1]))
         tokens = torch.cat([self.summary_token.expand(batch, -1, -1), tokens], dim=1) + self.positions
         summary = self.norm(self.transformer(tokens)[:, 0])
         return self.to_z(summary)

@@ -2,9 +2,10 @@
 
 Per frame: the prototype id and probabilities (Parquet). Per embodiment: prototype usage. Against
 the ground-truth sub-tasks the simulation knows: NMI between prototype and sub-task, the similarity
-of human and robot prototype histograms per sub-task, and cross-embodiment retrieval (a human
-frame's nearest robot frame in z does the same sub-task), each for the trained skill space and for
-the untrained encoder, the baseline it must beat.
+of human and robot prototype histograms per sub-task, cross-embodiment retrieval (a human frame's
+nearest robot frame in z does the same sub-task; also with its own episode left out), and where
+human videos are re-renders of robot episodes, each frame's twin rank (eval/alignment.py); each
+for the trained skill space and for the untrained encoder, the baseline it must beat.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ from xskill.stages.inputs import (
 from xskill.train.skill_discovery import SkillModel, load_skill_model, prototype_probabilities
 
 SPACES = {"trained": "", "untrained": "untrained/"}
-HEADLINE = ("nmi", "distribution_similarity", "retrieval/human_to_robot", "retrieval_chance/human_to_robot")
+HEADLINE = ("nmi", "distribution_similarity", "retrieval/human_to_robot", "retrieval_other_episodes/human_to_robot",
+            "retrieval_chance/human_to_robot", "twin_rank/human_to_robot")
 
 
 def gather(ctx: StageContext, folder: str, model, temperature: float) -> dict[str, np.ndarray]:
@@ -37,7 +39,8 @@ def gather(ctx: StageContext, folder: str, model, temperature: float) -> dict[st
     records = episodes_by_embodiment(ctx)
     vocabulary = task_vocabulary([r for rs in records.values() for r in rs])
     stores = augmented_stores(ctx)
-    columns: dict[str, list] = {k: [] for k in ("z", "prob", "label", "embodiment", "episode_id", "frame", "split")}
+    columns: dict[str, list] = {
+        k: [] for k in ("z", "prob", "label", "embodiment", "episode_id", "frame", "source_frame", "split")}
     for embodiment in EMBODIMENTS:
         z_store = EpisodeStore.open(ctx.upstream("skill-embed") / f"{folder}{embodiment}.zarr")
         for record in records[embodiment]:
@@ -49,6 +52,7 @@ def gather(ctx: StageContext, folder: str, model, temperature: float) -> dict[st
             columns["embodiment"].append(np.full(len(z), embodiment))
             columns["episode_id"].append(np.full(len(z), record.id))
             columns["frame"].append(np.arange(len(z)))
+            columns["source_frame"].append(source_index)
             columns["split"].append(np.full(len(z), record.split))
     out = {k: np.concatenate(v) for k, v in columns.items()}
     out["prototype"] = out["prob"].argmax(1)
@@ -101,7 +105,8 @@ def measure(frames: dict[str, np.ndarray], max_queries: int, seed: int) -> dict[
     human = np.flatnonzero(frames["embodiment"] == "human")
     if len(human) > max_queries:
         keep[np.random.default_rng(seed).choice(human, len(human) - max_queries, replace=False)] = False
-    metrics = alignment_metrics(frames["prototype"][keep], frames["z"][keep], frames["label"][keep], frames["embodiment"][keep])
+    metrics = alignment_metrics(*(frames[k][keep] for k in ("prototype", "z", "label", "embodiment", "episode_id",
+                                                           "source_frame")))
     vocabulary = frames["vocabulary"]
     return {_name(k, vocabulary): v for k, v in metrics.items()}
 

@@ -33,39 +33,56 @@ from xskill.train.skill_discovery import SkillModel, embed_source, embed_starts,
 
 # The alignment metrics drawn as curves during training (all of them go into the curves file).
 CHECK_METRICS = ("nmi", "distribution_similarity", "retrieval/human_to_robot", "retrieval/robot_to_human",
-                 "retrieval_chance/human_to_robot", "shared_prototypes")
+                 "retrieval_other_episodes/human_to_robot", "retrieval_other_episodes/robot_to_human",
+                 "retrieval_chance/human_to_robot", "twin_rank/human_to_robot", "shared_prototypes")
+
+
+@dataclass
+class CheckEpisode:
+    """One episode the alignment check embeds: its store index, the clip starts, their labels,
+    and for other-episode retrieval and twins its id and the starts' source frames."""
+
+    index: int
+    starts: np.ndarray
+    labels: np.ndarray
+    episode_id: str
+    source_frames: np.ndarray
 
 
 @dataclass
 class AlignmentCheck:
-    """Alignment metrics of the skill model on fixed labelled frames: per embodiment, a list of
-    (episode, clip starts, their labels). Plain data, so a training process of its own can take it."""
+    """Alignment metrics of the skill model on fixed labelled frames of each embodiment. Plain
+    data, so a training process of its own can take it."""
 
     sources: dict[str, ImageSource]
-    chosen: dict[str, list[tuple[int, np.ndarray, np.ndarray]]]
+    chosen: dict[str, list[CheckEpisode]]
     skill: SkillParams
     augment: AugmentParams
 
     def __call__(self, model: SkillModel) -> dict[str, float]:
         device = model.prototypes.weight.device
-        z, labels, names = [], [], []
+        columns: dict[str, list] = {k: [] for k in ("z", "labels", "names", "episodes", "frames")}
         for embodiment, episodes in self.chosen.items():
-            for index, starts, episode_labels in episodes:
-                z.append(embed_starts(model, self.sources[embodiment], index, starts, self.skill, self.augment, device,
-                                      embodiment))
-                labels.append(episode_labels)
-                names.append(np.full(len(starts), embodiment))
-        z_all = np.concatenate(z)
+            for episode in episodes:
+                columns["z"].append(embed_starts(model, self.sources[embodiment], episode.index, episode.starts,
+                                                 self.skill, self.augment, device, embodiment))
+                columns["labels"].append(episode.labels)
+                columns["names"].append(np.full(len(episode.starts), embodiment))
+                columns["episodes"].append(np.full(len(episode.starts), episode.episode_id))
+                columns["frames"].append(episode.source_frames)
+        z_all, labels, names, episodes, frames = (np.concatenate(columns[k]) for k in columns)
         with torch.no_grad():
             scores = model.prototypes(torch.as_tensor(z_all, device=device))
-        metrics = alignment_metrics(scores.argmax(1).cpu().numpy(), z_all, np.concatenate(labels), np.concatenate(names))
+        metrics = alignment_metrics(scores.argmax(1).cpu().numpy(), z_all, labels, names, episodes, frames)
         return {k: v for k, v in metrics.items() if k in CHECK_METRICS}
 
 
 def alignment_check(ctx: StageContext) -> AlignmentCheck | None:
     """The check on every `eval_stride`-th frame of the first `eval_episodes` labelled training
     episodes of each embodiment; None when an embodiment has no labelled episode (real, unlabelled
-    videos)."""
+    videos). In the simulated kitchen these are the same episodes in both embodiments, so the
+    check has twins, and its other-episode retrieval matches each frame only against the other
+    trajectories."""
     profile = ctx.profile
     records = episodes_by_embodiment(ctx)
     vocabulary = task_vocabulary([r for rs in records.values() for r in rs])
@@ -79,7 +96,8 @@ def alignment_check(ctx: StageContext) -> AlignmentCheck | None:
         for record in labelled:
             source_index = stores[embodiment].get_episode(record.index, ["source_index"])["source_index"]
             starts = np.arange(0, len(source_index), profile.skill.eval_stride)
-            chosen[embodiment].append((record.index, starts, training_frame_labels(record, source_index, vocabulary)[starts]))
+            labels = training_frame_labels(record, source_index, vocabulary)[starts]
+            chosen[embodiment].append(CheckEpisode(record.index, starts, labels, record.id, source_index[starts]))
     return AlignmentCheck({e: ImageSource(stores[e]) for e in EMBODIMENTS}, chosen, profile.skill, profile.augment)
 
 

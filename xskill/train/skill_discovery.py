@@ -4,6 +4,10 @@ One iteration is one pass over every video. Each optimisation batch holds `batch
 of ONE embodiment, and batches alternate between embodiments: Sinkhorn's equal-partition
 constraint then applies within each embodiment, which forces both onto the same prototypes.
 Every sampled clip is augmented twice; loss = swav_coef * swapped prediction + tcn_coef * TCN.
+With `embodiment_adversary`, a small classifier learns to tell the embodiment from z while the
+encoder gets its gradient reversed (times that weight): z is pushed to carry nothing that says
+which embodiment it came from (domain-adversarial training), so what the two share, the scene and
+its objects, decides the prototype rather than how the agent looks.
 
 Curves carry the chance level of both losses (a uniform assignment scores ln K; a TCN that cannot
 tell its positive from `tcn_negatives` negatives scores ln(1 + negatives)), and with `eval_every`
@@ -28,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from xskill.config import AugmentParams, SkillParams
@@ -46,6 +51,19 @@ Z_MEAN_MOMENTUM = 0.05  # running mean of z per embodiment: ~20 batches of memor
 BatchMean = Callable[[torch.Tensor], torch.Tensor]  # (rows, width) -> the batch's (width,) mean
 
 
+class _ReverseGradient(torch.autograd.Function):
+    """Identity forward; backward multiplies the gradient by -scale."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, scale: float) -> torch.Tensor:
+        ctx.scale = scale
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
+        return -ctx.scale * grad, None
+
+
 class SkillModel(nn.Module):
     """Skill encoder + prototype layer: clips of one embodiment -> (z, prototype scores).
 
@@ -60,6 +78,13 @@ class SkillModel(nn.Module):
         self.prototypes = Prototypes(params.width, params.prototypes)
         self.centred = params.center_per_embodiment
         self.register_buffer("z_mean", torch.zeros(len(EMBODIMENT_NAMES), params.width))
+        self.adversary_weight = params.embodiment_adversary
+        if self.adversary_weight:
+            self.adversary = nn.Sequential(nn.Linear(params.width, params.width), nn.ReLU(), nn.Linear(params.width, 1))
+
+    def embodiment_logits(self, z: torch.Tensor) -> torch.Tensor:
+        """The adversary's (rows,) logit that z is a robot's; the gradient reaching z is reversed."""
+        return self.adversary(_ReverseGradient.apply(F.normalize(z, dim=-1), self.adversary_weight)).squeeze(-1)
 
     def embed(self, clips: torch.Tensor, embodiment: str, batch_mean: BatchMean | None = None) -> torch.Tensor:
         """batch_mean: how training takes the batch's mean of z (data-parallel: over every rank's
@@ -120,7 +145,7 @@ def train_skill_model(
 ) -> tuple[SkillModel, CurveLog]:
     """Train (or resume, or just reload when finished) a skill model; `progress(step, total, row)`.
 
-    Curve rows: step, iteration, embodiment, loss, swav, tcn, their chance levels, data_s
+    Curve rows: step, iteration, embodiment, loss, swav, tcn (and adversary, with one), their chance levels, data_s
     (sampling + augmentation), step_s (whole step), clips_per_s, train_s (training seconds so
     far), and every `eval_every` steps the check's metrics (`align_<metric>`).
     """
@@ -169,9 +194,9 @@ def train_skill_model(
             data_seconds = time.perf_counter() - started
 
             optimizer.zero_grad(set_to_none=True)
-            loss, swav, tcn = ranks.backward(
+            loss, swav, tcn, adversary = ranks.backward(
                 functools.partial(skill_loss, model, views, embodiment, starts, params, tcn_generator, ranks),
-                len(episodes), model.parameters(), terms=3)
+                len(episodes), model.parameters(), terms=4)
             for group in optimizer.param_groups:  # a function of the step alone, so resume needs no state
                 group["lr"] = params.lr * min(1.0, (step + 1) / params.warmup_steps) if params.warmup_steps else params.lr
             if frozen:
@@ -194,6 +219,7 @@ def train_skill_model(
                 loss=loss,
                 swav=swav,
                 tcn=tcn,
+                **({"adversary": adversary} if model.adversary_weight else {}),
                 **chance,
                 data_s=data_seconds,
                 step_s=step_seconds,
@@ -210,7 +236,8 @@ def train_skill_model(
 
 def skill_loss(model: SkillModel, views: torch.Tensor, embodiment: str, starts: np.ndarray, params: SkillParams,
                tcn_generator: torch.Generator, ranks: Ranks, videos: slice) -> torch.Tensor:
-    """[loss, swav, tcn] of one batch, as this rank's part for its `videos` (one process: all).
+    """[loss, swav, tcn, adversary] of one batch, as this rank's part for its `videos` (one
+    process: all); adversary is the embodiment classifier's cross-entropy (0 without one).
 
     views: both augmented views of the whole batch's clips, video-major within each view; starts
     (V, F) their start frames. The batch mean of z, Sinkhorn's column sums, the TCN draws and the
@@ -219,7 +246,7 @@ def skill_loss(model: SkillModel, views: torch.Tensor, embodiment: str, starts: 
     per_view, clips = len(views) // 2, params.frames_per_video
     rows = slice(videos.start * clips, videos.stop * clips)
     mine = torch.cat([views[rows], views[per_view:][rows]])
-    _, scores = model(mine, embodiment, ranks.batch_mean(len(views)))
+    z, scores = model(mine, embodiment, ranks.batch_mean(len(views)))
     scores_1, scores_2 = scores[: len(scores) // 2], scores[len(scores) // 2 :]  # (split fails on no rows)
     gather = ranks.gather_cat if ranks.world > 1 else None
     swav = swapped_prediction_loss(scores_1, scores_2, params.sinkhorn_eps, params.sinkhorn_iters, params.temperature,
@@ -230,7 +257,12 @@ def skill_loss(model: SkillModel, views: torch.Tensor, embodiment: str, starts: 
         for view_scores in (scores_1, scores_2)
     )
     loss = params.swav_coef * swav + params.tcn_coef * tcn
-    return torch.stack([loss, swav, tcn])
+    adversary = torch.zeros((), device=loss.device)
+    if model.adversary_weight:
+        logits = model.embodiment_logits(z)
+        target = torch.full_like(logits, float(embodiment == "robot"))
+        adversary = F.binary_cross_entropy_with_logits(logits, target, reduction="sum") / len(views)
+    return torch.stack([loss + adversary, swav, tcn, adversary])
 
 
 def load_skill_model(checkpoint_path: Path, device: torch.device) -> SkillModel:

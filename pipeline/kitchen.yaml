@@ -25,6 +25,11 @@ skill:
   tcn_pos_window: 12
   tcn_neg_window: 36
   frames_per_video: 50
+  # The clip's first and last frame and their difference (README, "The skill lab"): in the
+  # difference the doors opened minutes ago cancel and what moves now remains. With the frames
+  # alone the space encoded how far an episode had got, not the sub-task (retrieval on other
+  # episodes 0.19, untrained 0.18); with the difference 0.55 after 380 steps.
+  clip_input: frames+motion
   width: 128
   layers: 2
   ff: 512

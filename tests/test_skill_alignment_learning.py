@@ -5,6 +5,10 @@ in random order over the same background: reach object k and switch it on (it fi
 agent works on it). The primitive is the ground-truth sub-task label. Nothing in training sees the
 labels; training must still leave both losses' chance levels and put frames of the same
 primitive of both agents near each other, well beyond what the untrained encoder does.
+
+The kitchen's contrast in miniature: a thick arm reaching from a corner against a 2-pixel dot. What
+the frames show most is then the arm, and the objects already switched on (how far the episode
+has got); the motion token (`skill.clip_input`) is what aligns the two.
 """
 
 import numpy as np
@@ -25,17 +29,27 @@ HOME = np.array([22.0, 22.0])
 SEGMENT = 16  # frames per primitive: there and back
 
 
-def draw_agent(frame: np.ndarray, centre: np.ndarray, embodiment: str) -> None:
+ARM_BASE = np.array([43.0, 43.0])  # the bottom-right corner
+
+
+def draw_agent(frame: np.ndarray, centre: np.ndarray, embodiment: str, looks: str) -> None:
+    """looks: 'markers' (a square and a ring of about one size) or 'arm_and_dot' (the kitchen's contrast)."""
     y, x = np.round(centre).astype(int)
-    if embodiment == "robot":  # a white filled square
+    if embodiment == "robot" and looks == "arm_and_dot":  # a grey 6-pixel-thick arm from the corner to the hand
+        for point in ARM_BASE + np.linspace(0, 1, 60)[:, None] * (centre - ARM_BASE):
+            py, px = np.round(point).astype(int)
+            frame[max(py - 3, 0) : py + 3, max(px - 3, 0) : px + 3] = 200
+    elif embodiment == "robot":  # a white filled square
         frame[max(y - 3, 0) : y + 3, max(x - 3, 0) : x + 3] = 255
+    elif looks == "arm_and_dot":  # an orange 2x2 dot
+        frame[y - 1 : y + 1, x - 1 : x + 1] = (255, 150, 0)
     else:  # an orange ring
         yy, xx = np.ogrid[: frame.shape[0], : frame.shape[1]]
         ring = np.abs(np.hypot(yy - y, xx - x) - 3.5) < 1.0
         frame[ring] = (255, 150, 0)
 
 
-def toy_episode(order: list[int], embodiment: str) -> tuple[np.ndarray, np.ndarray]:
+def toy_episode(order: list[int], embodiment: str, looks: str) -> tuple[np.ndarray, np.ndarray]:
     """Frames (T, SIZE, SIZE, 3) and per-frame primitive labels of one demonstration."""
     frames, labels = [], []
     done = [0.0, 0.0, 0.0]
@@ -51,18 +65,18 @@ def toy_episode(order: list[int], embodiment: str) -> tuple[np.ndarray, np.ndarr
                 frame[oy : oy + 6, ox : ox + 6] = 30
                 fill = int(round(6 * done[k]))
                 frame[oy + 6 - fill : oy + 6, ox : ox + 6] = OBJECT_COLOURS[k]
-            draw_agent(frame, HOME + reach * (target - HOME), embodiment)
+            draw_agent(frame, HOME + reach * (target - HOME), embodiment, looks)
             frames.append(frame)
             labels.append(primitive)
     return np.stack(frames), np.array(labels)
 
 
-def toy_world(videos: int, seed: int) -> tuple[dict, dict]:
+def toy_world(videos: int, seed: int, looks: str = "markers") -> tuple[dict, dict]:
     """Each embodiment gets its own random orders (the same primitives, not the same videos)."""
     rng = np.random.default_rng(seed)
     sources, labels = {}, {}
     for embodiment in ("robot", "human"):
-        episodes = [toy_episode(list(rng.permutation(3)), embodiment) for _ in range(videos)]
+        episodes = [toy_episode(list(rng.permutation(3)), embodiment, looks) for _ in range(videos)]
         sources[embodiment] = ArrayFrameSource([f for f, _ in episodes])
         labels[embodiment] = [lab for _, lab in episodes]
     return sources, labels
@@ -116,3 +130,19 @@ def test_training_aligns_the_two_embodiments(tmp_path):
     for direction in ("human_to_robot", "robot_to_human"):  # measured 0.95 / 0.94 against 0.58 / 0.59 untrained
         assert after[f"retrieval/{direction}"] > 0.8
         assert after[f"retrieval/{direction}"] > before[f"retrieval/{direction}"] + 0.2
+
+
+def test_the_motion_token_aligns_an_arm_with_a_dot(tmp_path):
+    """The kitchen's failure and its fix on the toy: with the frames alone the skill space follows
+    the arm and the episode's progress; with the motion token it aligns what is being done."""
+    sources, labels = toy_world(videos=16, seed=0, looks="arm_and_dot")
+    after = {}
+    for clip_input in ("frames", "frames+motion"):
+        params = toy_params(lr=3e-4, iterations=30, clip_input=clip_input)  # 120 steps, ~20 s on one core
+        model, _ = train_skill_model(sources, params, AUGMENT, tmp_path / clip_input, CPU, seed=0)
+        after[clip_input] = alignment(model, sources, labels, params)
+    # measured: frames 0.40 / 0.47, frames+motion 0.87 / 0.87 (every query is on another episode)
+    for direction in ("human_to_robot", "robot_to_human"):
+        assert after["frames+motion"][f"retrieval/{direction}"] > 0.75
+        assert after["frames+motion"][f"retrieval/{direction}"] > after["frames"][f"retrieval/{direction}"] + 0.2
+    assert after["frames+motion"]["nmi"] > 0.3  # measured 0.41; frames 0.13

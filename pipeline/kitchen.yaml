@@ -38,7 +38,8 @@ skill:
   # 3e-4: at 1e-3 a fresh encoder can settle in the collapsed state (both losses at chance).
   lr: 3.0e-4
   freeze_prototypes_iters: 1
-  # ~38 steps per iteration (300 videos / 8); ~0.9 s a step on one core of this CPU (19.5 min in all).
+  # ~38 steps per iteration (300 videos / 8); a median 1.8 s a step with 2 threads on this CPU with
+  # the motion token (40.5 min of training, 42.8 min for the stage; README, "The `kitchen` run").
   iterations: 30
   eval_every: 100
   embed_batch: 256

@@ -52,8 +52,13 @@ def distribution_similarity(p: np.ndarray, q: np.ndarray) -> float:
     return float(1.0 - np.sqrt(max(divergence, 0.0)))
 
 
-def _unit(z: np.ndarray) -> np.ndarray:
-    return z / np.linalg.norm(z, axis=1, keepdims=True).clip(1e-12)
+def _cosine_blocks(z_query: np.ndarray, z_ref: np.ndarray, block: int):
+    """(rows, cosine similarities of those queries to every reference), `block` queries at a time:
+    the whole matrix would not fit in memory for the kitchen's frames."""
+    query = z_query / np.linalg.norm(z_query, axis=1, keepdims=True).clip(1e-12)
+    ref = z_ref / np.linalg.norm(z_ref, axis=1, keepdims=True).clip(1e-12)
+    for start in range(0, len(query), block):
+        yield slice(start, start + block), query[start : start + block] @ ref.T
 
 
 def retrieval_top1(
@@ -70,12 +75,10 @@ def retrieval_top1(
     With groups (e.g. episode ids), a reference in the query's own group is never its neighbour;
     a query with no reference outside its group counts as a miss.
     """
-    query, ref = _unit(z_query), _unit(z_ref)
     nearest = []
-    for i in range(0, len(query), block):
-        similarity = query[i : i + block] @ ref.T
+    for rows, similarity in _cosine_blocks(z_query, z_ref, block):
         if groups_query is not None:
-            similarity[groups_query[i : i + block, None] == groups_ref[None, :]] = -np.inf
+            similarity[groups_query[rows, None] == groups_ref[None, :]] = -np.inf
         nearest.append(similarity.argmax(1))
         nearest[-1][np.isneginf(similarity.max(1))] = -1
     nearest = np.concatenate(nearest)
@@ -86,14 +89,12 @@ def twin_rank(z_query: np.ndarray, z_ref: np.ndarray, twin: np.ndarray, block: i
     """(median rank, share ranked first) of each query's twin among all references by cosine, the
     rank as a fraction of the references (0: nearest). twin: the twin's reference row, -1 for none."""
     has_twin = np.flatnonzero(twin >= 0)
-    query, ref = _unit(z_query[has_twin]), _unit(z_ref)
     ranks = []
-    for i in range(0, len(query), block):
-        similarity = query[i : i + block] @ ref.T
-        own = similarity[np.arange(len(similarity)), twin[has_twin[i : i + block]]]
+    for rows, similarity in _cosine_blocks(z_query[has_twin], z_ref, block):
+        own = similarity[np.arange(len(similarity)), twin[has_twin[rows]]]
         ranks.append((similarity > own[:, None]).sum(1))
     ranks = np.concatenate(ranks) if ranks else np.zeros(0)
-    return float(np.median(ranks) / len(ref)), float(np.mean(ranks == 0))
+    return float(np.median(ranks) / len(z_ref)), float(np.mean(ranks == 0))
 
 
 def twin_rows(episodes_query: np.ndarray, frames_query: np.ndarray, episodes_ref: np.ndarray,

@@ -59,8 +59,9 @@ stages:
     module: xskill.stages.policy_train
     data_parallel: true
     deps: [ingest, augment, skill-embed]
-    # sim.init_noise and eval.*: the closed-loop checks during training (policy.eval_every)
-    params: [seed, engine.device, augment.size, augment.crop, policy, sim.init_noise, eval.obs_noise, eval.max_steps, eval.seed]
+    # sim.init_noise and eval.*: the closed-loop checks during training (policy.eval_every; seeded by
+    # `seed`, so `xskill ablate eval.seed ...` evaluates the same policy on other seeds)
+    params: [seed, engine.device, augment.size, augment.crop, policy, sim.init_noise, eval.obs_noise, eval.max_steps]
     outs: [policy.pt, curves.parquet]
   evaluate:
     help: Rollouts in the kitchen prompted by unseen task orders (same embodiment, other embodiment at each speed, and a control; or the task / none conditions); results table.

@@ -4,7 +4,8 @@ Gathers what the stages wrote: Table 1 (evaluate), the skill-space metrics of th
 untrained encoder (prototype-cluster), SAT's held-out error (sat-train), the last closed-loop
 check of the policy (policy-train), each stage's wall time from the lock file, the profile and
 the commit. Sibling runs of `xskill ablate policy.condition ...` add the decomposition rows
-(task / none); any other ablation's siblings become one table over their values.
+(task / none); any other ablation's siblings become one table over their values. Where a
+condition scores below the one that differs from it by one part, the report names that part.
 """
 
 from __future__ import annotations
@@ -25,6 +26,15 @@ SKILL_METRICS = ("nmi", "distribution_similarity", "retrieval/human_to_robot", "
                  "retrieval_chance/human_to_robot", "twin_rank/human_to_robot", "twin_top1/human_to_robot",
                  "shared_prototypes")
 CONDITION_ROWS = ("same", "cross_x1", "cross_x1.5", "tracked", "task", "none")
+# Conditions in the order the skill channel loses information, each differing from the one before
+# by one part of XSkill: that part is where a drop between them is lost.
+LOSS_CHAIN = (
+    (None, "task", "the policy: the true sub-task given, it still fails"),
+    ("task", "tracked", "the skill space: the prompt's own z in place of the true sub-task"),
+    ("tracked", "same", "SAT: z read by SAT from the robot prompt's skill list in place of the tracked z"),
+    ("same", "cross_x1", "the skill space across embodiments: the human prompt's z in place of the robot's"),
+    ("cross_x1", "cross_x1.5", "speed: the human prompt played 1.5x faster"),
+)
 
 
 def _json(path: Path) -> Any:
@@ -75,13 +85,36 @@ def run_summary(run_dir: Path) -> dict[str, Any]:
     }
 
 
+def score_losses(scores: dict[str, float]) -> list[dict[str, Any]]:
+    """Per step of LOSS_CHAIN whose conditions were both evaluated: the score before and after and
+    the part that differs (the first step starts from a perfect score, 1.0)."""
+    rows = []
+    for before, after, part in LOSS_CHAIN:
+        if after in scores and (before is None or before in scores):
+            start = 1.0 if before is None else scores[before]
+            rows.append({"from": before or "perfect", "to": after, "score_from": start, "score_to": scores[after],
+                         "lost": round(start - scores[after], 4), "part": part})
+    return rows
+
+
 def build_report(run_dir: Path, siblings: list[tuple[str, str, Path]]) -> dict[str, Any]:
     """The run and the sibling runs of its ablations, as (param, value, run folder)."""
     report = run_summary(run_dir) | {"commit": _commit()}
     report["siblings"] = {}
     for param, value, sibling in siblings:
         report["siblings"].setdefault(param, {})[value] = run_summary(sibling)
+    scores = {}
+    for summary in [report, *report["siblings"].get("policy.condition", {}).values()]:
+        scores |= {c: r["score"] for c, r in (summary["results"] or {}).items()}
+    report["losses"] = score_losses(scores)
     return report
+
+
+def _profile_value(profile: dict, key: str) -> Any:
+    """A dotted profile key's value in a run's profile.yaml (None where it is not set)."""
+    for part in key.split("."):
+        profile = profile.get(part) if isinstance(profile, dict) else None
+    return profile
 
 
 def _pct(value: float | None) -> str:
@@ -115,13 +148,22 @@ def report_markdown(report: dict[str, Any]) -> str:
     decomposition = [(report["run"], results)]
     decomposition += [(s["run"], s["results"]) for s in report["siblings"].get("policy.condition", {}).values()]
     lines += ["", "## Every condition (decomposition)", "", *_conditions_table(decomposition)]
+    if report["losses"]:
+        lines += ["", "## Where the score is lost", "",
+                  "Each condition differs from the one before it by one part of XSkill.", "",
+                  "| from | to | score | lost | part that differs |", "|---|---|---|---|---|"]
+        lines += [f"| {r['from']} | {r['to']} | {_pct(r['score_from'])} -> {_pct(r['score_to'])} | {_pct(r['lost'])} | "
+                  f"{r['part'] if r['lost'] > 0 else 'nothing lost'} |" for r in report["losses"]]
     for param, values in report["siblings"].items():
         if param == "policy.condition":
             continue
-        lines += ["", f"## Ablation over {param}", "", "| value | Same x1 | Cross x1 | Cross x1.5 |", "|---|---|---|---|"]
-        for value, sibling in values.items():
+        columns = ("same", "cross_x1", "cross_x1.5", "tracked")
+        lines += ["", f"## Ablation over {param}", "", "| value | Same x1 | Cross x1 | Cross x1.5 | tracked |",
+                  "|---|---|---|---|---|"]
+        rows = [(f"{_profile_value(report['profile_values'], param)} (this run)", report)] + list(values.items())
+        for value, sibling in rows:
             r = sibling["results"] or {}
-            lines.append(f"| {value} | " + " | ".join(_pct(r.get(c, {}).get("score")) for c in ("same", "cross_x1", "cross_x1.5")) + " |")
+            lines.append(f"| {value} | " + " | ".join(_pct(r.get(c, {}).get("score")) for c in columns) + " |")
     space = report["skill_space"]
     if space:
         lines += ["", "## Skill space", "", "| metric | trained | untrained encoder |", "|---|---|---|"]

@@ -43,6 +43,7 @@ def with_condition(records: list[EpisodeRecord], episodes: list[dict], condition
 class ClosedLoopCheck:
     """Rollouts of the first held-out prompt order with the policy's own skill source (the robot
     prompt's tracked z for a z-conditioned policy: SAT is trained beside, not before, this stage).
+    Rollout r uses the run's seed + r, not eval.seed, so a second evaluation seed reuses the policy.
     Plain data until called, so a training process of its own can take it."""
 
     profile: Profile
@@ -59,7 +60,7 @@ class ClosedLoopCheck:
                                    max_steps=profile.eval.max_steps)
         skill = prompt_skill(policy, self.prompted, self.prompt_episode["z"], self.prompt_episode["obs"])
         spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
-        seeds = [profile.eval.seed + r for r in range(profile.policy.eval_rollouts)]
+        seeds = [profile.seed + r for r in range(profile.policy.eval_rollouts)]
         return rollout_scores(self._env, policy, skill, spec, seeds, profile.eval.max_steps, self.prompted)
 
 

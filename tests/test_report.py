@@ -1,0 +1,53 @@
+"""`xskill report` over a run and its ablation siblings, on small run folders written here."""
+
+import json
+
+import yaml
+from typer.testing import CliRunner
+
+from xskill.cli import app
+from xskill.eval.report import score_losses
+
+
+def _condition(score: float) -> dict:
+    return {"rollouts": 50, "score": score, "full_success": score / 2, "per_task": {}}
+
+
+def _run(root, name: str, results: dict[str, float], **profile) -> None:
+    run = root / name
+    (run / "evaluate").mkdir(parents=True)
+    (run / "xskill.lock.json").write_text(json.dumps({"stages": {"evaluate": {"duration_s": 12.0}}}))
+    (run / "profile.yaml").write_text(yaml.safe_dump({"name": "kitchen", "skill": {"prototypes": 128}, **profile}))
+    (run / "evaluate" / "results.json").write_text(json.dumps({c: _condition(s) for c, s in results.items()}))
+
+
+def test_score_losses_name_the_part_between_neighbouring_conditions():
+    rows = score_losses({"task": 0.9, "tracked": 0.8, "same": 0.8, "cross_x1": 0.5, "cross_x1.5": 0.6})
+    assert [(r["from"], r["to"]) for r in rows] == [
+        ("perfect", "task"), ("task", "tracked"), ("tracked", "same"), ("same", "cross_x1"), ("cross_x1", "cross_x1.5")]
+    lost = {r["to"]: r["lost"] for r in rows}
+    assert lost == {"task": 0.1, "tracked": 0.1, "same": 0.0, "cross_x1": 0.3, "cross_x1.5": -0.1}
+    assert "SAT" in rows[2]["part"] and "embodiments" in rows[3]["part"]
+    # Without the task sibling the chain starts where both ends were evaluated.
+    assert [r["to"] for r in score_losses({"same": 0.5, "tracked": 0.7})] == ["same"]
+
+
+def test_report_joins_the_decomposition_and_a_second_seed(tmp_path):
+    z = {"same": 0.7, "cross_x1": 0.6, "cross_x1.5": 0.4, "tracked": 0.8}
+    _run(tmp_path, "kitchen", z, eval={"seed": 0}, policy={"condition": "z"})
+    _run(tmp_path, "kitchen-policy.condition-task", {"task": 0.9}, eval={"seed": 0}, policy={"condition": "task"})
+    _run(tmp_path, "kitchen-eval.seed-1000", {**z, "same": 0.75}, eval={"seed": 1000}, policy={"condition": "z"})
+    _run(tmp_path, "kitchenette", {"same": 0.1}, eval={"seed": 0})  # not a sibling: another run's name
+    out = tmp_path / "report"
+    result = CliRunner().invoke(app, ["report", "--run", "kitchen", "--runs-dir", str(tmp_path), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["siblings"]) == {"policy.condition", "eval.seed"}
+    assert [(r["to"], round(r["lost"], 3)) for r in summary["losses"]] == [
+        ("task", 0.1), ("tracked", 0.1), ("same", 0.1), ("cross_x1", 0.1), ("cross_x1.5", 0.2)]
+    markdown = (out / "summary.md").read_text()
+    assert "| this run | 70.0 | 60.0 | 40.0 |" in markdown
+    assert "| kitchen-policy.condition-task | task | 90.0 | 45.0 | 50 |" in markdown
+    assert "| tracked | same | 80.0 -> 70.0 | 10.0 | SAT:" in markdown
+    assert "| 0 (this run) | 70.0 | 60.0 | 40.0 | 80.0 |" in markdown
+    assert "| 1000 | 75.0 | 60.0 | 40.0 | 80.0 |" in markdown

@@ -51,3 +51,15 @@ def test_report_joins_the_decomposition_and_a_second_seed(tmp_path):
     assert "| tracked | same | 80.0 -> 70.0 | 10.0 | SAT:" in markdown
     assert "| 0 (this run) | 70.0 | 60.0 | 40.0 | 80.0 |" in markdown
     assert "| 1000 | 75.0 | 60.0 | 40.0 | 80.0 |" in markdown
+
+
+def test_report_of_a_run_not_yet_evaluated_has_no_condition_tables(tmp_path):
+    run = tmp_path / "kitchen"
+    run.mkdir()
+    (run / "xskill.lock.json").write_text(json.dumps({"stages": {}}))
+    (run / "profile.yaml").write_text(yaml.safe_dump({"name": "kitchen", "skill": {"prototypes": 128}}))
+    result = CliRunner().invoke(app, ["report", "--run", "kitchen", "--runs-dir", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    markdown = (run / "summary.md").read_text()
+    assert "| this run | not evaluated with skills | | |" in markdown
+    assert "decomposition" not in markdown and "Where the score is lost" not in markdown

@@ -147,7 +147,8 @@ def report_markdown(report: dict[str, Any]) -> str:
         lines.append("| this run | not evaluated with skills | | |")
     decomposition = [(report["run"], results)]
     decomposition += [(s["run"], s["results"]) for s in report["siblings"].get("policy.condition", {}).values()]
-    lines += ["", "## Every condition (decomposition)", "", *_conditions_table(decomposition)]
+    if any(results for _, results in decomposition):
+        lines += ["", "## Every condition (decomposition)", "", *_conditions_table(decomposition)]
     if report["losses"]:
         lines += ["", "## Where the score is lost", "",
                   "Each condition differs from the one before it by one part of XSkill.", "",

@@ -46,8 +46,11 @@ skill:
 sat:
   tokens: 100
   layers: 2
-  # An epoch is every robot frame (~50k, ~173 steps of 256 after the held-out split).
-  epochs: 3
+  # An epoch is every robot frame (~50k, ~171 steps of 256 after the held-out split). At 3 epochs
+  # the loss was still falling fast (0.36 -> 0.10 over the last 400 steps; held-out MSE 0.131 vs
+  # 0.378 for the mean) and SAT's z scored 64.5 / 26.5 / 4.0 where the tracked z scored 81.5
+  # (README, "The `kitchen` run").
+  epochs: 10
   batch: 256
 policy:
   obs: state

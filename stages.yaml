@@ -40,7 +40,7 @@ stages:
     data_parallel: true
     deps: [ingest, augment]
     params: [seed, engine.device, augment, skill]
-    outs: [model.pt, curves.parquet, robot.zarr, human.zarr, untrained]
+    outs: [model.pt, curves.parquet, robot.zarr, human.zarr, untrained, trained_on.json]
   prototype-cluster:
     help: Prototype of every frame, prototype usage, and how well the skill space aligns the embodiments.
     module: xskill.stages.prototype_cluster
@@ -53,16 +53,17 @@ stages:
     data_parallel: true
     deps: [ingest, augment, skill-embed]
     params: [seed, engine.device, augment.crop, sat]
-    outs: [sat.pt, curves.parquet, metrics.json]
+    outs: [sat.pt, curves.parquet, metrics.json, trained_on.json]
   policy-train:
     help: "Diffusion policy conditioned on the robot episodes' own z (or their sub-task, or nothing; see policy.condition), with closed-loop checks during training."
     module: xskill.stages.policy_train
     data_parallel: true
     deps: [ingest, augment, skill-embed]
-    # sim.init_noise and eval.*: the closed-loop checks during training (policy.eval_every; seeded by
-    # `seed`, so `xskill ablate eval.seed ...` evaluates the same policy on other seeds)
+    # sim.init_noise and eval.*: the closed-loop checks during training (policy.eval_every, on the
+    # validation orders; seeded by `seed`, so `xskill ablate eval.seed ...` evaluates the same policy
+    # on other seeds)
     params: [seed, engine.device, augment.size, augment.crop, policy, sim.init_noise, eval.obs_noise, eval.max_steps]
-    outs: [policy.pt, curves.parquet]
+    outs: [policy.pt, curves.parquet, trained_on.json]
   evaluate:
     help: Rollouts in the kitchen prompted by unseen task orders (same embodiment, other embodiment at each speed, and a control; or the task / none conditions); results table.
     module: xskill.stages.evaluate

@@ -34,7 +34,9 @@ def main() -> None:
     policy = load_policy(args.run / "policy-train" / "policy.pt")
     if policy.params.condition == "z":
         raise SystemExit(f"{args.run}: a z-conditioned policy needs SAT or a prompt; evaluate it with `xskill evaluate`")
-    prompted = list(profile.collect.held_out_orders[0])
+    orders = profile.collect.validation_orders  # a setting is chosen here: never on the test orders
+    if not orders:
+        raise SystemExit(f"{args.run}: its profile has no collect.validation_orders to choose the horizon on")
     env = KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
                      max_steps=profile.eval.max_steps)
     spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
@@ -44,9 +46,9 @@ def main() -> None:
         if not 1 <= horizon <= limit:
             raise SystemExit(f"action horizon {horizon}: must be 1-{limit} for this policy (pred_horizon - obs_horizon + 1)")
         policy.params = policy.params.model_copy(update={"action_horizon": horizon, "execution": "chunks"})
-        skill = prompt_skill(policy, prompted)
+        prompts = [(order, prompt_skill(policy, order)) for order in orders]
         started = time.perf_counter()
-        scores = rollout_scores(env, policy, skill, spec, seeds, profile.eval.max_steps, prompted)
+        scores = rollout_scores(env, policy, prompts, spec, seeds, profile.eval.max_steps)
         print(json.dumps({"run": args.run.name, "action_horizon": horizon, "rollouts": len(seeds),
                           **{k: round(v, 3) for k, v in scores.items()}, "seconds": round(time.perf_counter() - started)}),
               flush=True)

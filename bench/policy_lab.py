@@ -8,7 +8,8 @@
 operator and retries, no render) and caches them under the lab folder, keyed by the profile's
 sim, collect and seed. `train` trains the project's task-conditioned policy (policy-train's loop
 and conditioning; `policy.condition` is set to `task`) on those demonstrations, then rolls it
-out on the first held-out order and on each of its sub-tasks alone from the start pose, with the
+out on the profile's validation orders (`--orders test`: the test orders, for a report once the
+setting is chosen) and on each sub-task of the first of them alone from the start pose, with the
 profile's evaluation noise, seeds and step limit. For every rollout it records where it stopped:
 the first sub-task not done in order, its distance to done, and whether the arm still moved.
 Each result is one line of `results.jsonl`; `table` prints them as a markdown table.
@@ -136,8 +137,10 @@ def train(args) -> None:
     policy, curve = train_policy(episodes, profile.policy, workdir, "cpu", seed=profile.seed, progress=progress,
                                  tasks=tasks)
     last = curve.rows[-1]
-    held_out = list(profile.collect.held_out_orders[0])
-    orders = [held_out] + ([[t] for t in held_out] if args.subtasks else [])
+    prompted = [list(o) for o in getattr(profile.collect, ORDER_ROLES[args.orders])]
+    if not prompted:
+        raise SystemExit(f"profile {profile.name}: no collect.{ORDER_ROLES[args.orders]} to roll out")
+    orders = prompted + ([[t] for t in prompted[0]] if args.subtasks else [])
     for execution in args.execute or [execution_name(profile.policy)]:
         kind, _, value = execution.partition(":")
         update = {"execution": kind} | ({} if not value else {"ensemble_decay": float(value)} if kind == "ensemble"
@@ -147,12 +150,15 @@ def train(args) -> None:
                "set": args.set + ([f"obs={'+'.join(args.obs_keys)}"] if args.obs_keys != list(STATE_KEYS) else []),
                "demos": len(episodes), "steps": int(last["step"]), "train_s": round(float(last["train_s"])),
                "final_loss": round(float(last["loss"]), 5), "threads": torch.get_num_threads(),
-               "rollouts": args.rollouts, "obs_noise": profile.eval.obs_noise, "max_steps": profile.eval.max_steps,
+               "rollouts": args.rollouts, "order_role": args.orders, "obs_noise": profile.eval.obs_noise, "max_steps": profile.eval.max_steps,
                "orders": evaluate(policy, profile, orders, args.rollouts),
                "seconds_so_far": round(time.perf_counter() - started)}
         with open(args.lab / "results.jsonl", "a") as f:
             f.write(json.dumps(row) + "\n")
         print(json.dumps(row, indent=1), flush=True)
+
+
+ORDER_ROLES = {"validation": "validation_orders", "test": "held_out_orders"}
 
 
 def execution_name(params) -> str:
@@ -161,17 +167,19 @@ def execution_name(params) -> str:
 
 def table(args) -> None:
     rows = [json.loads(line) for line in (args.lab / "results.jsonl").read_text().splitlines() if line.strip()]
-    print("| name | settings (--set) | execution | demos | steps | train s | held-out order: score / full | "
+    print("| name | settings (--set) | execution | demos | steps | train s | orders | first order: score / full | "
           "per sub-task | each sub-task alone | failed rollouts stopped at |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for row in rows:
-        held_out, *alone = row["orders"].items()
-        name, result = held_out
+        first, *rest = row["orders"].items()
+        name, result = first
+        alone = [(k, r) for k, r in rest if ">" not in k]
+        role = row.get("order_role", "test")  # rows before the validation orders existed: the paper's test order
         per_task = ", ".join(f"{t} {result['per_task'][t]:.0%}" for t in name.split(">"))
         alone_text = " / ".join(f"{r['score']:.0%}" for _, r in alone) or "-"
         stops = ", ".join(f"{k} {v}" for k, v in sorted(result["stopped_at"].items(), key=lambda kv: -kv[1]))
         print(f"| {row['name']} | {' '.join(row['set']) or '-'} | {row['execution']} | {row['demos']} | {row['steps']} | {row['train_s']} | "
-              f"{result['score']:.3f} / {result['full_success']:.2f} | {per_task} | {alone_text} | {stops or '-'} |")
+              f"{role} | {result['score']:.3f} / {result['full_success']:.2f} | {per_task} | {alone_text} | {stops or '-'} |")
 
 
 def main() -> None:
@@ -185,8 +193,10 @@ def main() -> None:
         sub.add_argument("--profile", default="kitchen")
         sub.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a profile override (repeatable)")
     trainer.add_argument("--rollouts", type=int, default=20, help="rollouts per prompted order")
+    trainer.add_argument("--orders", choices=ORDER_ROLES, default="validation",
+                         help="which orders to roll out: validation (default: for choosing a setting) or test")
     trainer.add_argument("--no-subtasks", dest="subtasks", action="store_false",
-                         help="roll out the held-out order only, not each of its sub-tasks alone")
+                         help="roll out the orders only, not each sub-task of the first order alone")
     trainer.add_argument("--threads", type=int, default=1, help="torch threads (one core per configuration)")
     trainer.add_argument("--obs-keys", nargs="+", default=list(STATE_KEYS), choices=STATE_KEYS,
                          help="the state observations the policy sees (default: both)")

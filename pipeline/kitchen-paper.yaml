@@ -14,6 +14,17 @@ sim:
 collect:
   train_episodes: 600
   prompt_episodes: 5
+  # Test orders (evaluate, `xskill report`) and validation orders (the labs, the in-training
+  # closed-loop checks): never trained on. The paper's order is the first test order; the others were
+  # drawn once, keeping the orders the scripted operator completed on 3 of 3 seeds:
+  #   python bench/draw_orders.py --profile kitchen --seed 28 --test 3 --validation 2
+  held_out_orders:
+    - [microwave, kettle, light_switch, slide_cabinet]
+    - [microwave, light_switch, hinge_cabinet, bottom_burner]
+    - [light_switch, kettle, microwave, top_burner]
+  validation_orders:
+    - [kettle, bottom_burner, light_switch, slide_cabinet]
+    - [kettle, microwave, top_burner, bottom_burner]
 augment:
   size: 124
   crop: 112

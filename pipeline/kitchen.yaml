@@ -12,7 +12,19 @@ sim:
   max_steps: 480
 collect:
   train_episodes: 150
+  # one prompt demonstration per validation and per test order
   prompt_episodes: 1
+  # Test orders (evaluate, `xskill report`) and validation orders (the labs, the in-training
+  # closed-loop checks): never trained on. The paper's order is the first test order; the others were
+  # drawn once, keeping the orders the scripted operator completed on 3 of 3 seeds:
+  #   python bench/draw_orders.py --profile kitchen --seed 28 --test 3 --validation 2
+  held_out_orders:
+    - [microwave, kettle, light_switch, slide_cabinet]
+    - [microwave, light_switch, hinge_cabinet, bottom_burner]
+    - [light_switch, kettle, microwave, top_burner]
+  validation_orders:
+    - [kettle, bottom_burner, light_switch, slide_cabinet]
+    - [kettle, microwave, top_burner, bottom_burner]
 augment:
   # 64 px frames: a third of the encoder's cost at 112 px, and doors, kettle and sphere stay visible.
   size: 72
@@ -25,7 +37,7 @@ skill:
   tcn_pos_window: 12
   tcn_neg_window: 36
   frames_per_video: 50
-  # The clip's first and last frame and their difference (README, "The skill lab"): in the
+  # The clip's first and last frame and their difference (docs/lab/skill-lab.md): in the
   # difference the doors opened minutes ago cancel and what moves now remains. With the frames
   # alone the space encoded how far an episode had got, not the sub-task (retrieval on other
   # episodes 0.19, untrained 0.18); with the difference 0.55 after 380 steps.
@@ -39,7 +51,7 @@ skill:
   lr: 3.0e-4
   freeze_prototypes_iters: 1
   # ~38 steps per iteration (300 videos / 8); a median 1.8 s a step with 2 threads on this CPU with
-  # the motion token (40.5 min of training, 42.8 min for the stage; README, "The `kitchen` run").
+  # the motion token (40.5 min of training, 42.8 min for the stage; docs/lab/kitchen-runs.md).
   iterations: 30
   eval_every: 100
   embed_batch: 256
@@ -49,12 +61,12 @@ sat:
   # An epoch is every robot frame (~50k, ~171 steps of 256 after the held-out split). At 3 epochs
   # the loss was still falling fast (0.36 -> 0.10 over the last 400 steps; held-out MSE 0.131 vs
   # 0.378 for the mean) and SAT's z scored 64.5 / 26.5 / 4.0 where the tracked z scored 81.5
-  # (README, "The `kitchen` run").
+  # (docs/lab/kitchen-runs.md).
   epochs: 10
   batch: 256
 policy:
   obs: state
-  # The policy lab's recipe (README, "The policy lab"): an MLP denoiser (3 x 512) predicting the
+  # The policy lab's recipe (docs/lab/policy-lab.md): an MLP denoiser (3 x 512) predicting the
   # clean chunk of absolute joint targets at lr 1e-3, ~19k steps of 256 (~10-16 min of one core),
   # executed in chunks of 8. Given the true sub-task it scored 0.84-0.87 on the held-out order in
   # the lab (50 rollouts, two evaluation seeds; 0.72-0.80 full sequences). Offsets from the

@@ -12,6 +12,9 @@ sim:
 collect:
   train_episodes: 12
   prompt_episodes: 2
+  # the test order is the paper's (the default); the closed-loop checks roll out a validation order
+  validation_orders:
+    - [kettle, bottom_burner, light_switch, slide_cabinet]
 augment:
   size: 72
   crop: 64
@@ -28,7 +31,7 @@ skill:
   freeze_prototypes_iters: 1
   batch_videos: 4
   lr: 3.0e-4
-  # 360 steps: both losses leave their chance levels after ~150 (README, "make pipeline (tiny)")
+  # 360 steps: both losses leave their chance levels after ~150 (docs/lab/performance.md, "The `tiny` run")
   iterations: 60
   eval_every: 60
   embed_batch: 64

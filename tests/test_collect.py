@@ -1,20 +1,28 @@
-"""The collect stage's planning and its logs: held-out orders, determinism of the bytes."""
+"""The collect stage's planning and its logs: test and validation orders, determinism of the bytes."""
 
-from xskill.config import load_profile
+import pytest
+
+from xskill.config import ProfileError, load_profile
 from xskill.io.teleop_log import read_teleop_log
 from xskill.stages.collect import Slot, collect_slot, plan_slots
 
 
-def test_held_out_orders_only_in_the_prompt_set():
-    profile = load_profile("tiny", ["collect.train_episodes=300", "collect.prompt_episodes=3",
-                                    "collect.held_out_orders=[[microwave, kettle, light_switch, slide_cabinet], [kettle, microwave, top_burner, hinge_cabinet]]"])
+def test_test_and_validation_orders_only_in_their_prompt_sets():
+    profile = load_profile("kitchen", ["collect.train_episodes=300", "collect.prompt_episodes=3"])
     slots = plan_slots(profile)
     held_out = {tuple(o) for o in profile.collect.held_out_orders}
-    assert all(s.order not in held_out and len(s.order) == 4 for s in slots if s.split == "train")
-    prompts = [s.order for s in slots if s.split == "prompt"]
-    assert sorted(prompts) == sorted([o for o in held_out for _ in range(3)])
+    validation = {tuple(o) for o in profile.collect.validation_orders}
+    assert len(held_out) == 3 and len(validation) == 2
+    assert all(s.order not in held_out | validation and len(s.order) == 4 for s in slots if s.split == "train")
+    assert sorted(s.order for s in slots if s.split == "prompt") == sorted([o for o in held_out for _ in range(3)])
+    assert sorted(s.order for s in slots if s.split == "validation") == sorted([o for o in validation for _ in range(3)])
     assert plan_slots(profile) == slots  # deterministic from the seed
     assert len({s.episode_id for s in slots}) == len(slots)
+
+
+def test_an_order_cannot_be_both_validation_and_test():
+    with pytest.raises(ProfileError, match="share"):
+        load_profile("tiny", ["collect.validation_orders=[[microwave, kettle, light_switch, slide_cabinet]]"])
 
 
 def test_same_seed_same_log_bytes(tmp_path):

@@ -1,8 +1,16 @@
 """The paper's metric (prompted sub-tasks done in the prompted order) and its summary over rollouts."""
 
+import numpy as np
 import pytest
 
-from xskill.eval.metrics import in_order_completed, summarise_rollouts
+from xskill.eval.metrics import (
+    bootstrap_pooled,
+    in_order_completed,
+    interval,
+    pooled_summary,
+    scores_by_order,
+    summarise_rollouts,
+)
 
 PROMPT = ("microwave", "kettle", "light_switch", "slide_cabinet")
 
@@ -25,3 +33,28 @@ def test_summary_over_rollouts_of_two_prompts():
     assert summary["full_success"] == pytest.approx(2 / 3)
     assert summary["per_task"] == pytest.approx({"kettle": 1.0, "microwave": 2 / 3, "light_switch": 1 / 3,
                                                  "slide_cabinet": 1 / 3})
+
+
+def _rows(condition, order, scores, prompt_id="p0"):
+    return [{"condition": condition, "prompted": list(order), "prompt_id": prompt_id, "seed": seed, "score": score,
+             "completed": list(order[: round(score * len(order))])} for seed, score in enumerate(scores)]
+
+
+def test_pooled_score_weighs_each_order_equally_and_its_interval_covers_it():
+    other = ("kettle", "microwave")
+    rows = _rows("same", PROMPT, [1.0] * 10) + _rows("same", other, [0.0, 0.5] * 20)
+    summary = pooled_summary(rows)
+    assert summary["score"] == pytest.approx((1.0 + 0.25) / 2)  # not the mean over the 50 rollouts (0.4)
+    assert summary["orders"][">".join(PROMPT)]["ci"] == [1.0, 1.0]  # no spread, no interval
+    low, high = summary["ci"]
+    assert low < summary["score"] < high and high - low < 0.2
+
+
+def test_paired_replicates_make_a_condition_against_itself_exactly_zero():
+    rng = np.random.default_rng(0)
+    scores = list(rng.choice([0.0, 0.25, 0.5, 0.75, 1.0], size=50))
+    rows = _rows("a", PROMPT, scores) + _rows("b", PROMPT, scores) + _rows("c", PROMPT, [min(1.0, s + 0.25) for s in scores])
+    replicates = bootstrap_pooled(scores_by_order(rows))
+    assert interval(replicates["a"] - replicates["b"]) == [0.0, 0.0]
+    low, high = interval(replicates["c"] - replicates["a"])
+    assert 0.0 < low <= high <= 0.25  # paired: a shift of every rollout is not lost in the spread of scores

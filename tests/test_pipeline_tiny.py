@@ -15,10 +15,13 @@ import torch
 from typer.testing import CliRunner
 
 from xskill.cli import app
+from xskill.config import REPO_ROOT, load_profile
+from xskill.engine.pipeline import StageContext
 from xskill.engine.runs import read_lock
 from xskill.engine.stages import load_stages
 from xskill.io.episode_store import EpisodeStore
 from xskill.io.tables import read_episodes
+from xskill.stages.policy_train import closed_loop_check
 
 runner = CliRunner()
 
@@ -44,6 +47,7 @@ def test_tiny_profile_end_to_end(tiny_run):
     held_out = ("microwave", "kettle", "light_switch", "slide_cabinet")
     assert all(tuple(r.tasks) != held_out for r in table if r.split == "train")  # never in training
     assert prompts and all(tuple(r.tasks) == held_out for r in table if r.split == "prompt")
+    assert {r.split for r in table} == {"train", "validation", "prompt"}
     robot = {r.id for r in table if r.embodiment == "robot"}
     assert robot == {r.id for r in table if r.embodiment == "human"}  # every log re-rendered as the sphere
     human = EpisodeStore.open(run / "ingest" / "human.zarr")
@@ -71,6 +75,10 @@ def test_tiny_profile_end_to_end(tiny_run):
     assert report.exit_code == 0, report.output
     summary = json.loads((tmp_path / "report" / "summary.json").read_text())
     assert summary["results"] == results and set(summary["stage_seconds"]) == set(load_stages())
+    # every stage records the code that ran it; one run of one checkout: one version, no warning
+    assert all(entry["code_version"]["commit"] for entry in read_lock(run)["stages"].values())
+    assert len(set(summary["stage_commits"].values())) == 1 and summary["warnings"] == []
+    assert "## Code that produced each stage" in (tmp_path / "report" / "summary.md").read_text()
     for key in ("nmi", "retrieval_other_episodes/human_to_robot", "twin_rank/human_to_robot"):
         assert summary["skill_space"]["trained"][key] == metrics["trained"][key]
     assert "| XSkill, paper (K = 128) | 95.8 | 89.4 | 70.2 |" in (tmp_path / "report" / "summary.md").read_text()
@@ -83,6 +91,33 @@ def test_tiny_profile_end_to_end(tiny_run):
     again = runner.invoke(app, args, catch_exceptions=False)
     assert again.exit_code == 0 and again.output.count("skipped, up to date") == len(load_stages())
     assert read_lock(run)["stages"] == before  # nothing reran, nothing recommitted
+
+
+def test_no_validation_or_test_episode_reaches_a_trainer(tiny_run):
+    """What each trainer learned from (its trained_on.json, written from the very list it trained
+    on) is training episodes only: no validation or test order, no prompt of either."""
+    run, _ = tiny_run
+    profile = load_profile("tiny")
+    reserved = {tuple(o) for o in profile.collect.held_out_orders + profile.collect.validation_orders}
+    table = read_episodes(run / "ingest" / "episodes.parquet")
+    train_ids = {(r.embodiment, r.id) for r in table if r.split == "train"}
+    for stage, embodiments in (("skill-embed", {"robot", "human"}), ("sat-train", {"robot"}), ("policy-train", {"robot"})):
+        trained_on = json.loads((run / stage / "trained_on.json").read_text())
+        assert set(trained_on) == embodiments, stage
+        for embodiment, episodes in trained_on.items():
+            assert episodes and {(embodiment, e["id"]) for e in episodes} <= train_ids, stage
+            assert not [e for e in episodes if e["split"] != "train" or tuple(e["tasks"]) in reserved], stage
+
+
+def test_the_closed_loop_check_rolls_out_the_validation_orders(tiny_run):
+    run, _ = tiny_run
+    profile = load_profile("tiny")
+    ctx = StageContext("policy-train", profile, run, run / ".tmp", run / ".work", executor=None, console=None)
+    check = closed_loop_check(ctx)
+    assert sorted({tuple(order) for order, _ in check.prompts}) == sorted(tuple(o) for o in profile.collect.validation_orders)
+    lab = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "policy_lab.py"), "train", "--help"],
+                         capture_output=True, text=True, timeout=120)
+    assert "default: for choosing a setting" in " ".join(lab.stdout.split())
 
 
 def test_evaluate_on_ray_gives_the_same_rollouts(tiny_run):

@@ -2,6 +2,8 @@
 
 import json
 
+import pyarrow as pa
+import pyarrow.parquet as pq
 import yaml
 from typer.testing import CliRunner
 
@@ -63,3 +65,34 @@ def test_report_of_a_run_not_yet_evaluated_has_no_condition_tables(tmp_path):
     markdown = (run / "summary.md").read_text()
     assert "| this run | not evaluated with skills | | |" in markdown
     assert "decomposition" not in markdown and "Where the score is lost" not in markdown
+
+
+def _rollout_rows(condition: str, scores_by_order: dict[str, list[float]]) -> list[dict]:
+    return [{"condition": condition, "prompt_id": f"prompt-{k}-000", "prompted": order.split(">"), "seed": seed, "score": score}
+            for k, (order, scores) in enumerate(scores_by_order.items()) for seed, score in enumerate(scores)]
+
+
+def test_report_marks_a_loss_within_noise_and_warns_of_mixed_code(tmp_path):
+    orders = ["microwave>kettle", "kettle>microwave"]
+    tracked = {o: [1.0, 0.5] * 25 for o in orders}
+    same = {o: [1.0, 0.0] * 25 for o in orders}  # every other rollout fails: a paired loss of 0.25
+    _run(tmp_path, "kitchen", {"tracked": 0.75, "same": 0.5, "cross_x1": 0.5}, policy={"condition": "z"})
+    same_rows = _rollout_rows("same", same)
+    rows = _rollout_rows("tracked", tracked) + same_rows + [r | {"condition": "cross_x1"} for r in same_rows]
+    pq.write_table(pa.Table.from_pylist(rows), tmp_path / "kitchen" / "evaluate" / "rollouts.parquet")
+    lock = {"stages": {"evaluate": {"duration_s": 1.0, "code_version": {"commit": "aaaaaaa", "dirty": False}},
+                       "sat-train": {"duration_s": 1.0, "code_version": {"commit": "bbbbbbb", "dirty": True}}}}
+    (tmp_path / "kitchen" / "xskill.lock.json").write_text(json.dumps(lock))
+    out = tmp_path / "report"
+    result = CliRunner().invoke(app, ["report", "--run", "kitchen", "--runs-dir", str(tmp_path), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    losses = {r["to"]: r for r in summary["losses"]}
+    assert losses["same"]["lost"] == 0.25 and not losses["same"]["within_noise"] and losses["same"]["lost_ci"][0] > 0
+    assert losses["cross_x1"]["lost_ci"] == [0.0, 0.0] and losses["cross_x1"]["within_noise"]
+    assert summary["stage_commits"] == {"evaluate": "aaaaaaa", "sat-train": "bbbbbbb+changes"}
+    assert len(summary["warnings"]) == 1 and "different code" in summary["warnings"][0]
+    markdown = (out / "summary.md").read_text()
+    assert "**Warning:** stages come from different code" in markdown
+    assert "| kitchen | aaaaaaa | bbbbbbb+changes |" in markdown
+    assert "within noise" in markdown

@@ -55,9 +55,13 @@ class SimParams(Section):
 class CollectParams(Section):
     enabled: bool = True
     train_episodes: int = Field(12, ge=1)
-    prompt_episodes: int = Field(2, ge=0, description="prompt demos per held-out order")
+    prompt_episodes: int = Field(2, ge=0, description="prompt demos per validation and per test order")
     tasks_per_episode: int = Field(4, ge=1, le=7)
-    held_out_orders: list[list[TaskName]] = [["microwave", "kettle", "light_switch", "slide_cabinet"]]
+    held_out_orders: list[list[TaskName]] = Field(
+        [["microwave", "kettle", "light_switch", "slide_cabinet"]],
+        description="the test orders: evaluate and `xskill report` score them; never trained on, never tuned on")
+    validation_orders: list[list[TaskName]] = Field(
+        [], description="orders for choosing settings (the labs, the in-training closed-loop checks); never trained on")
     max_attempts_per_episode: int = Field(5, ge=1, description="retries before an episode slot is given up")
     stuck_steps: int = Field(40, ge=5, description="abort an attempt after this many steps without progress")
     speed_variation: float = Field(0.2, ge=0.0, lt=1.0, description="operator speed +- this fraction")
@@ -124,7 +128,7 @@ class AugmentParams(Section):
 
 
 class SkillParams(Section):
-    """Skill discovery (paper Table 4; the authors' code where it differs, see README)."""
+    """Skill discovery (paper Table 4; the authors' code where it differs, see README, "Deviations")."""
 
     frames_per_video: int = Field(100, ge=2, description="frames sampled (sorted) per video per iteration")
     clip_len: int = Field(8, ge=2)
@@ -134,7 +138,7 @@ class SkillParams(Section):
     clip_input: Literal["frames", "frames+motion", "motion"] = Field(
         "frames",
         description="what the transformer reads of a clip: its frames, those and the difference of its last and first "
-        "frame, or only that difference (not in the paper; see README)",
+        "frame, or only that difference (not in the paper; see docs/lab/skill-lab.md)",
     )
     width: int = Field(256, ge=8, description="frame feature width = transformer width = z size")
     layers: int = Field(8, ge=1)
@@ -146,11 +150,11 @@ class SkillParams(Section):
     sinkhorn_eps: float = Field(0.03, gt=0)
     temperature: float = Field(0.1, gt=0)
     center_per_embodiment: bool = Field(
-        False, description="subtract each embodiment's mean z before scoring (not in the paper; see README)"
+        False, description="subtract each embodiment's mean z before scoring (not in the paper; see docs/lab/skill-lab.md)"
     )
     embodiment_adversary: float = Field(
         0.0, ge=0,
-        description="weight of the reversed gradient from an embodiment classifier on z (0: none; not in the paper; see README)",
+        description="weight of the reversed gradient from an embodiment classifier on z (0: none; not in the paper; see docs/lab/skill-lab.md)",
     )
     swav_coef: float = 0.5
     tcn_coef: float = 1.0
@@ -228,7 +232,7 @@ class PolicyParams(Section):
     epochs: int = Field(100, ge=1)
     checkpoint_every: int = Field(500, ge=1)
     eval_every: int = Field(0, ge=0, description="optimizer steps between closed-loop checks (0: none)")
-    eval_rollouts: int = Field(4, ge=1, description="rollouts of the held-out order per closed-loop check")
+    eval_rollouts: int = Field(4, ge=1, description="rollouts per closed-loop check, spread over the validation orders")
 
 
 class EvalParams(Section):
@@ -261,6 +265,10 @@ class Profile(Section):
             raise ValueError(f"augment.crop ({self.augment.crop}) is below 36, the skill encoder's smallest input")
         if self.policy.action_horizon > self.policy.pred_horizon:
             raise ValueError("policy.action_horizon must not exceed policy.pred_horizon")
+        both = {tuple(o) for o in self.collect.validation_orders} & {tuple(o) for o in self.collect.held_out_orders}
+        if both:
+            raise ValueError(f"collect.validation_orders and collect.held_out_orders share {sorted(both)}: "
+                             "an order tuned on cannot also be a test order")
         return self
 
     def get(self, dotted: str) -> Any:

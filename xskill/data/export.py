@@ -4,7 +4,7 @@ A LeRobot dataset has one set of features for all its episodes, and the embodime
 one (the human side has no joints or actions), so `OUT/robot` and `OUT/human` are two datasets.
 Feature names are the profile's `ingest.lerobot_features`, so `xskill ingest --lerobot OUT/robot`
 reads the export back. Each frame's task is the sub-task being done (`none` after the last one),
-and the splits are episode ranges (train first, then prompt).
+and the splits are episode ranges (train first, then prompt, then the rest).
 """
 
 from __future__ import annotations

@@ -21,6 +21,7 @@ from rich.console import Console
 from xskill.config import Profile
 from xskill.engine.executor import Executor, make_executor
 from xskill.engine.fingerprint import Components, HashCache, code_hash, input_hashes, param_values
+from xskill.engine.provenance import code_version
 from xskill.engine.runs import read_lock, write_lock
 from xskill.engine.stages import StageSpec, load_stages
 
@@ -233,6 +234,7 @@ class Pipeline:
             "started": time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(started)),
             "duration_s": round(time.time() - started, 3),
             "counts": counts,
+            "code_version": code_version(),
         }
         write_lock(self.run_dir, lock)
         shutil.rmtree(work, ignore_errors=True)

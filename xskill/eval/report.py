@@ -2,24 +2,28 @@
 
 Gathers what the stages wrote: Table 1 (evaluate), the skill-space metrics of the trained and the
 untrained encoder (prototype-cluster), SAT's held-out error (sat-train), the last closed-loop
-check of the policy (policy-train), each stage's wall time from the lock file, the profile and
-the commit. Sibling runs of `xskill ablate policy.condition ...` add the decomposition rows
-(task / none); any other ablation's siblings become one table over their values. Where a
-condition scores below the one that differs from it by one part, the report names that part.
+check of the policy (policy-train), each stage's wall time and the commit of the code that ran it
+(lock file), and the profile. Sibling runs of `xskill ablate policy.condition ...` add the
+decomposition rows (task / none); any other ablation's siblings become one table over their values.
+Scores are pooled over the test orders with 95 % bootstrap intervals (eval/metrics.py); where a
+condition scores below the one that differs from it by one part, the report names that part and
+says whether the paired interval of the difference includes 0. It warns when stages of the run
+and its siblings come from different code.
 """
 
 from __future__ import annotations
 
 import json
-import subprocess
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow.parquet as pq
 import yaml
 
-from xskill.config import REPO_ROOT
-from xskill.eval.results import PAPER_TABLE_1
+from xskill.engine.provenance import code_version, describe_version
+from xskill.eval.metrics import bootstrap_pooled, interval, scores_by_order
+from xskill.eval.results import PAPER_TABLE_1, per_order_rows, score_with_interval
 
 SKILL_METRICS = ("nmi", "distribution_similarity", "retrieval/human_to_robot", "retrieval/robot_to_human",
                  "retrieval_other_episodes/human_to_robot", "retrieval_other_episodes/robot_to_human",
@@ -39,17 +43,6 @@ LOSS_CHAIN = (
 
 def _json(path: Path) -> Any:
     return json.loads(path.read_text()) if path.is_file() else None
-
-
-def _commit() -> str:
-    try:
-        out = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, timeout=10)
-        dirty = subprocess.run(["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10).stdout.strip()
-        return out.stdout.strip() + ("+uncommitted changes" if dirty else "") if out.returncode == 0 else "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def _last_check(curves: Path) -> dict[str, float] | None:
@@ -80,33 +73,61 @@ def run_summary(run_dir: Path) -> dict[str, Any]:
         "policy_last_check": _last_check(run_dir / "policy-train" / "curves.parquet"),
         "stage_seconds": {name: round(entry["duration_s"], 1) for name, entry in lock["stages"].items()
                           if "duration_s" in entry and "adopted_from" not in entry},
+        "stage_commits": {name: describe_version(entry.get("code_version")) for name, entry in lock["stages"].items()},
         "adopted": {name: Path(entry["adopted_from"]).name for name, entry in lock["stages"].items()
                     if "adopted_from" in entry},
     }
 
 
-def score_losses(scores: dict[str, float]) -> list[dict[str, Any]]:
+def _rollout_rows(run_dir: Path) -> list[dict]:
+    path = run_dir / "evaluate" / "rollouts.parquet"
+    columns = ["condition", "prompt_id", "prompted", "seed", "score"]
+    return pq.read_table(path, columns=columns).to_pylist() if path.is_file() else []
+
+
+def score_losses(scores: dict[str, float], replicates: dict[str, np.ndarray] | None = None) -> list[dict[str, Any]]:
     """Per step of LOSS_CHAIN whose conditions were both evaluated: the score before and after and
-    the part that differs (the first step starts from a perfect score, 1.0)."""
+    the part that differs (the first step starts from a perfect score, 1.0). With bootstrap
+    replicates of the conditions, each step's paired 95 % interval of the loss, and whether it
+    includes 0 (the step is within noise)."""
     rows = []
     for before, after, part in LOSS_CHAIN:
         if after in scores and (before is None or before in scores):
             start = 1.0 if before is None else scores[before]
-            rows.append({"from": before or "perfect", "to": after, "score_from": start, "score_to": scores[after],
-                         "lost": round(start - scores[after], 4), "part": part})
+            row = {"from": before or "perfect", "to": after, "score_from": start, "score_to": scores[after],
+                   "lost": round(start - scores[after], 4), "part": part}
+            if replicates and after in replicates and (before is None or before in replicates):
+                lost = (1.0 if before is None else replicates[before]) - replicates[after]
+                row["lost_ci"] = interval(lost)
+                row["within_noise"] = row["lost_ci"][0] <= 0.0 <= row["lost_ci"][1]
+            rows.append(row)
     return rows
+
+
+def version_warnings(report: dict[str, Any]) -> list[str]:
+    """A warning when the stages of the run and its siblings were produced by different code."""
+    versions = {}
+    for summary in [report, *(s for values in report["siblings"].values() for s in values.values())]:
+        for stage, version in summary["stage_commits"].items():
+            versions.setdefault(version, []).append(f"{summary['run']}/{stage}")
+    if len(versions) <= 1:
+        return []
+    return ["stages come from different code: " + "; ".join(f"{v}: {', '.join(where)}" for v, where in sorted(versions.items()))]
 
 
 def build_report(run_dir: Path, siblings: list[tuple[str, str, Path]]) -> dict[str, Any]:
     """The run and the sibling runs of its ablations, as (param, value, run folder)."""
-    report = run_summary(run_dir) | {"commit": _commit()}
+    report = run_summary(run_dir) | {"commit": describe_version(code_version())}
     report["siblings"] = {}
     for param, value, sibling in siblings:
         report["siblings"].setdefault(param, {})[value] = run_summary(sibling)
-    scores = {}
-    for summary in [report, *report["siblings"].get("policy.condition", {}).values()]:
+    scores, rows = {}, []
+    for folder, summary in [(run_dir, report)] + [(sibling, report["siblings"][param][value])
+                                                  for param, value, sibling in siblings if param == "policy.condition"]:
         scores |= {c: r["score"] for c, r in (summary["results"] or {}).items()}
-    report["losses"] = score_losses(scores)
+        rows += _rollout_rows(folder)
+    report["losses"] = score_losses(scores, bootstrap_pooled(scores_by_order(rows)) if rows else None)
+    report["warnings"] = version_warnings(report)
     return report
 
 
@@ -122,13 +143,20 @@ def _pct(value: float | None) -> str:
 
 
 def _conditions_table(rows: list[tuple[str, dict | None]]) -> list[str]:
-    lines = ["| run | condition | score | full-sequence success | rollouts |", "|---|---|---|---|---|"]
+    lines = ["| run | condition | score [95 % interval] | full-sequence success | rollouts |", "|---|---|---|---|---|"]
     for name, results in rows:
         for condition in CONDITION_ROWS:
             if results and condition in results:
                 r = results[condition]
-                lines.append(f"| {name} | {condition} | {_pct(r['score'])} | {_pct(r['full_success'])} | {r['rollouts']} |")
+                lines.append(f"| {name} | {condition} | {score_with_interval(r)} | {_pct(r['full_success'])} | {r['rollouts']} |")
     return lines
+
+
+def _loss_cell(row: dict) -> str:
+    text = _pct(row["lost"])
+    if "lost_ci" in row:
+        text += " [" + ", ".join(_pct(v) for v in row["lost_ci"]) + "]" + (" within noise" if row["within_noise"] else "")
+    return text
 
 
 def report_markdown(report: dict[str, Any]) -> str:
@@ -137,12 +165,18 @@ def report_markdown(report: dict[str, Any]) -> str:
     lines = [f"# Run {report['run']}", "",
              f"Profile `{report['profile']}` (every value in summary.json), policy.condition `{report['condition']}`, K = {k}; "
              f"report written at commit `{report['commit']}`.", ""]
+    lines += [f"**Warning:** {w}." for w in report.get("warnings", [])]
     results = report["results"]
-    lines += ["## Table 1", "", "% of prompted sub-tasks completed in the prompted order.", "",
+    lines += ["## Table 1", "", "% of prompted sub-tasks completed in the prompted order: the mean over the test orders "
+              "[95 % bootstrap interval over rollouts, resampled within each order].", "",
               "| | Same x1 | Cross x1 | Cross x1.5 |", "|---|---|---|---|",
               f"| XSkill, paper (K = {k if k in PAPER_TABLE_1 else 128}) | {paper['same']} | {paper['cross_x1']} | {paper['cross_x1.5']} |"]
     if results and "same" in results:
-        lines.append("| this run | " + " | ".join(_pct(results.get(c, {}).get("score")) for c in ("same", "cross_x1", "cross_x1.5")) + " |")
+        lines.append("| this run | " + " | ".join(score_with_interval(results.get(c)) for c in ("same", "cross_x1", "cross_x1.5")) + " |")
+        if any(r.get("orders") for r in results.values()):
+            columns = [c for c in CONDITION_ROWS if c in results]
+            lines += ["", "Per test order:", "", "| order | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns),
+                      *per_order_rows(results, columns)]
     else:
         lines.append("| this run | not evaluated with skills | | |")
     decomposition = [(report["run"], results)]
@@ -151,9 +185,10 @@ def report_markdown(report: dict[str, Any]) -> str:
         lines += ["", "## Every condition (decomposition)", "", *_conditions_table(decomposition)]
     if report["losses"]:
         lines += ["", "## Where the score is lost", "",
-                  "Each condition differs from the one before it by one part of XSkill.", "",
-                  "| from | to | score | lost | part that differs |", "|---|---|---|---|---|"]
-        lines += [f"| {r['from']} | {r['to']} | {_pct(r['score_from'])} -> {_pct(r['score_to'])} | {_pct(r['lost'])} | "
+                  "Each condition differs from the one before it by one part of XSkill. The interval of a loss is paired "
+                  "(the same prompts and seeds resampled for both conditions); 'within noise' marks one that includes 0.", "",
+                  "| from | to | score | lost [95 % interval] | part that differs |", "|---|---|---|---|---|"]
+        lines += [f"| {r['from']} | {r['to']} | {_pct(r['score_from'])} -> {_pct(r['score_to'])} | {_loss_cell(r)} | "
                   f"{r['part'] if r['lost'] > 0 else 'nothing lost'} |" for r in report["losses"]]
     for param, values in report["siblings"].items():
         if param == "policy.condition":
@@ -164,7 +199,7 @@ def report_markdown(report: dict[str, Any]) -> str:
         rows = [(f"{_profile_value(report['profile_values'], param)} (this run)", report)] + list(values.items())
         for value, sibling in rows:
             r = sibling["results"] or {}
-            lines.append(f"| {value} | " + " | ".join(_pct(r.get(c, {}).get("score")) for c in columns) + " |")
+            lines.append(f"| {value} | " + " | ".join(score_with_interval(r.get(c)) for c in columns) + " |")
     space = report["skill_space"]
     if space:
         lines += ["", "## Skill space", "", "| metric | trained | untrained encoder |", "|---|---|---|"]
@@ -184,6 +219,12 @@ def report_markdown(report: dict[str, Any]) -> str:
     lines += ["", "## Wall time per stage", "", "| stage | seconds |", "|---|---|"]
     lines += [f"| {name} | {seconds} |" for name, seconds in report["stage_seconds"].items()]
     lines += [f"| {name} | shared with {other} |" for name, other in report["adopted"].items()]
+    lines += ["", "## Code that produced each stage", "", "Commit per stage (`+changes`: the checkout had uncommitted "
+              "changes to tracked files; `unknown`: not recorded).", ""]
+    runs = [(report["run"], report)] + [(s["run"], s) for values in report["siblings"].values() for s in values.values()]
+    stages = list(dict.fromkeys(stage for _, r in runs for stage in r["stage_commits"]))
+    lines += ["| run | " + " | ".join(stages) + " |", "|---|" + "---|" * len(stages)]
+    lines += [f"| {name} | " + " | ".join(r["stage_commits"].get(stage, "-") for stage in stages) + " |" for name, r in runs]
     return "\n".join(lines) + "\n"
 
 

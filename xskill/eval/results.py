@@ -17,6 +17,23 @@ def _cell(summary: dict, condition: str, key: str = "score") -> str:
     return f"{100 * summary[condition][key]:.1f}" if condition in summary else "-"
 
 
+def score_with_interval(result: dict | None) -> str:
+    """'75.0 [67.5, 82.0]': the score and its 95 % interval in %, where it has one."""
+    if not result:
+        return "-"
+    text = f"{100 * result['score']:.1f}"
+    if result.get("ci"):
+        text += " [" + ", ".join(f"{100 * v:.1f}" for v in result["ci"]) + "]"
+    return text
+
+
+def per_order_rows(summary: dict, columns: list[str]) -> list[str]:
+    """One table row per order: its score and interval under each column."""
+    orders = sorted({o for c in columns if c in summary for o in summary[c].get("orders", {})})
+    return [f"| {order.replace('>', ' > ')} | " + " | ".join(
+        score_with_interval(summary.get(c, {}).get("orders", {}).get(order)) for c in columns) + " |" for order in orders]
+
+
 CONTROL_LABELS = {
     "tracked": "tracked z: the robot prompt's own z at its frame nearest the current state",
     "task": "task: the first prompted sub-task not yet done, one-hot (upper bound of a skill channel)",
@@ -30,12 +47,14 @@ def table_1_columns(speeds: list[float]) -> tuple[list[str], list[str]]:
 
 def results_table(summary: dict, profile: Profile) -> str:
     k = profile.skill.prototypes
-    n = next(iter(summary.values()))["rollouts"]
+    first = next(iter(summary.values()))
+    n, orders = first["rollouts"], len(first.get("orders", {})) or 1
     lines = [
         f"# Results: profile {profile.name}, policy.condition = {profile.policy.condition}, K = {k}, "
-        f"{n} rollouts per condition",
+        f"{n} rollouts per condition over {orders} test order(s)",
         "",
-        "% of prompted sub-tasks completed in the prompted order (greedy in-order match).",
+        "% of prompted sub-tasks completed in the prompted order (greedy in-order match): the mean over the "
+        "test orders, [95 % bootstrap interval over rollouts within each order].",
         "",
     ]
     if profile.policy.condition == "z":
@@ -45,18 +64,22 @@ def results_table(summary: dict, profile: Profile) -> str:
             "| method | " + " | ".join(heads) + " |",
             "|---|" + "---|" * len(heads),
             f"| XSkill, paper (K = {k if k in PAPER_TABLE_1 else 128}) | " + " | ".join(str(paper.get(c, "-")) for c in columns) + " |",
-            "| xskill, this run | " + " | ".join(_cell(summary, c) for c in columns) + " |",
+            "| xskill, this run | " + " | ".join(score_with_interval(summary.get(c)) for c in columns) + " |",
             "| full-sequence success, this run | " + " | ".join(_cell(summary, c, "full_success") for c in columns) + " |",
             "",
-            f"Control without SAT: {CONTROL_LABELS['tracked']}: score {_cell(summary, 'tracked')}, "
+            f"Control without SAT: {CONTROL_LABELS['tracked']}: score {score_with_interval(summary.get('tracked'))}, "
             f"full-sequence success {_cell(summary, 'tracked', 'full_success')}.",
+            "", "Per test order:", "",
+            "| order | " + " | ".join(heads + ["tracked"]) + " |", "|---|" + "---|" * (len(heads) + 1),
+            *per_order_rows(summary, columns + ["tracked"]),
         ]
     else:
         condition = profile.policy.condition
         lines += [
             "| condition | score | full-sequence success |",
             "|---|---|---|",
-            f"| {CONTROL_LABELS[condition]} | {_cell(summary, condition)} | {_cell(summary, condition, 'full_success')} |",
+            f"| {CONTROL_LABELS[condition]} | {score_with_interval(summary.get(condition))} | {_cell(summary, condition, 'full_success')} |",
+            "", "Per test order:", "", f"| order | {condition} |", "|---|---|", *per_order_rows(summary, [condition]),
         ]
     lines += ["", "Per sub-task completion (any order), %:", ""]
     conditions = list(summary)
@@ -78,7 +101,7 @@ def ablation_table(param: str, variants: list[tuple[str, dict | None]], speeds: 
              f"| {param} | " + " | ".join(heads) + " | paper: " + " / ".join(heads[:1 + len(speeds)]) + " |",
              "|---|" + "---|" * (len(heads) + 1)]
     for value, summary in variants:
-        ours = " | ".join(_cell(summary, c) for c in columns) if summary else " | ".join("not run" for _ in columns)
+        ours = " | ".join(score_with_interval(summary.get(c)) for c in columns) if summary else " | ".join("not run" for _ in columns)
         paper = "-"
         if param == "skill.prototypes" and value.isdigit() and int(value) in PAPER_TABLE_1:
             paper = " / ".join(str(PAPER_TABLE_1[int(value)].get(c, "-")) for c in columns[: 1 + len(speeds)])

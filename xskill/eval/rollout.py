@@ -242,15 +242,16 @@ def prompt_skill(
 def rollout_scores(
     env: KitchenEnv,
     policy: SkillConditionedDiffusionPolicy,
-    skill: SkillSource,
+    prompts: Sequence[tuple[Sequence[str], SkillSource]],
     obs_spec: ObservationSpec,
     seeds: Sequence[int],
     max_steps: int,
-    prompted: Sequence[str],
 ) -> dict[str, float]:
     """A closed-loop check: mean in-order score, full-sequence success and per-sub-task completion
-    (done_<task>) over rollouts of one prompted order, one per seed."""
-    done = [rollout(env, policy, skill, obs_spec, seed, max_steps)[0] for seed in seeds]
-    summary = summarise_rollouts([prompted] * len(done), done)
+    (done_<task>) over one rollout per seed; rollout r follows prompt r mod len(prompts), each
+    prompt being its order and its skill source."""
+    ordered = [prompts[r % len(prompts)] for r in range(len(seeds))]
+    done = [rollout(env, policy, skill, obs_spec, seed, max_steps)[0] for (_, skill), seed in zip(ordered, seeds, strict=True)]
+    summary = summarise_rollouts([list(prompted) for prompted, _ in ordered], done)
     return {"score": summary["score"], "full_success": summary["full_success"]} | {
         f"done_{t}": v for t, v in summary["per_task"].items()}

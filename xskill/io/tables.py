@@ -20,7 +20,7 @@ EPISODE_SCHEMA = pa.schema(
         ("length", pa.int64()),
         ("tasks", pa.list_(pa.string())),  # sub-tasks in the order they were done, where known
         ("task_ends", pa.list_(pa.int64())),  # frame at which each of them was completed
-        ("split", pa.string()),  # train | prompt
+        ("split", pa.string()),  # train | validation | prompt (the test orders)
         ("source_fps", pa.float64()),  # the file's own rate and frame size, before ingest conformed them
         ("source_height", pa.int64()),
         ("source_width", pa.int64()),

@@ -1,7 +1,7 @@
 """Videos: any container OpenCV decodes, read with their timestamps; MP4 written for re-renders.
 
 A video may come with a sidecar `<name>.json` holding what a video cannot carry: the sub-tasks and
-their end frames (where known), the split (train | prompt) and the embodiment. Everything in it is
+their end frames (where known), the split (train | validation | prompt) and the embodiment. Everything in it is
 optional; see docs/data-formats.md.
 """
 

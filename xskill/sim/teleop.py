@@ -102,7 +102,8 @@ class ActionPerturbation:
 
 
 def demonstrate(task_order: Sequence[str], seed: int, max_steps: int = MAX_STEPS,
-                variation: TeleopVariation | None = None, stuck_steps: int = 40) -> Demonstration:
+                variation: TeleopVariation | None = None, stuck_steps: int = 40,
+                init_noise: float = 0.01) -> Demonstration:
     """Perform `task_order` with the scripted operator; deterministic in (task_order, seed).
 
     Success means the completed sub-tasks are exactly `task_order`, in that order (no other
@@ -113,7 +114,7 @@ def demonstrate(task_order: Sequence[str], seed: int, max_steps: int = MAX_STEPS
     if unknown:
         raise ValueError(f"unknown tasks {unknown}; known: {sorted(TASKS)}")
     variation = TeleopVariation() if variation is None else variation
-    env = KitchenEnv(max_steps=max_steps)
+    env = KitchenEnv(max_steps=max_steps, init_noise=init_noise)
     observation, _ = env.reset(seed=seed)
     operator = Operator(env, np.random.default_rng(seed), variation)
     perturb = ActionPerturbation(variation.action_noise, np.random.default_rng([seed, 1]))

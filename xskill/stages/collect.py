@@ -43,22 +43,28 @@ class Slot:
     seed: int
 
 
+# Episode splits: trainers read "train" only; "validation" prompts serve the choice of settings,
+# "prompt" (the test orders) serves evaluate and the report.
+PROMPT_SPLITS = {"validation": "validation_orders", "prompt": "held_out_orders"}
+
+
 def plan_slots(profile: Profile) -> list[Slot]:
-    """Training orders are random draws of `tasks_per_episode` of the seven tasks that are not a
-    held-out order; the prompt set holds exactly the held-out orders."""
+    """Training orders are random draws of `tasks_per_episode` of the seven tasks that are neither a
+    validation nor a test order; the validation and prompt sets hold exactly those orders."""
     params = profile.collect
-    held_out = {tuple(o) for o in params.held_out_orders}
+    reserved = {tuple(o) for o in params.held_out_orders + params.validation_orders}
     rng = np.random.default_rng(profile.seed)
     slots = []
     for i in range(params.train_episodes):
         while True:
             order = tuple(str(t) for t in rng.permutation(TASK_NAMES)[: params.tasks_per_episode])
-            if order not in held_out:
+            if order not in reserved:
                 break
         slots.append(Slot(f"train-{i:04d}", order, "train", int(rng.integers(2**31))))
-    for k, order in enumerate(params.held_out_orders):
-        for j in range(params.prompt_episodes):
-            slots.append(Slot(f"prompt-{k}-{j:03d}", tuple(order), "prompt", int(rng.integers(2**31))))
+    for split, key in PROMPT_SPLITS.items():
+        for k, order in enumerate(getattr(params, key)):
+            for j in range(params.prompt_episodes):
+                slots.append(Slot(f"{split}-{k}-{j:03d}", tuple(order), split, int(rng.integers(2**31))))
     return slots
 
 
@@ -84,7 +90,7 @@ def demonstrate_slot(slot: Slot, profile: Profile) -> tuple[Demonstration | None
     attempts = []
     for attempt in range(params.max_attempts_per_episode):
         demo = demonstrate(slot.order, seed=slot.seed + attempt, max_steps=profile.sim.max_steps,
-                           variation=variation, stuck_steps=params.stuck_steps)
+                           variation=variation, stuck_steps=params.stuck_steps, init_noise=profile.sim.init_noise)
         attempts += [{"episode_id": slot.episode_id, "attempt": attempt, **asdict(a)} for a in demo.task_attempts]
         if demo.success:
             return demo, attempts
@@ -164,7 +170,7 @@ def collect_report(slots: list[Slot], results: dict, attempts: list[dict]) -> st
     ok_slots = [s for s in slots if results[s.episode_id]["success"]]
     lengths = [results[s.episode_id]["steps"] for s in ok_slots]
     lines += ["", f"Episodes: {len(ok_slots)} of {len(slots)} slots collected "
-              f"({sum(s.split == 'train' for s in ok_slots)} train, {sum(s.split == 'prompt' for s in ok_slots)} prompt); "
+              f"({', '.join(f'{sum(s.split == split for s in ok_slots)} {split}' for split in ('train', *PROMPT_SPLITS))}); "
               f"mean length {np.mean(lengths) if lengths else 0:.0f} steps."]
     failures = [a for a in attempts if not a["success"]]
     if failures:

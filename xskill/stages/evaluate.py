@@ -1,6 +1,7 @@
 """evaluate: the robot performs task orders it never practised, prompted by one demonstration.
 
-For every prompt demonstration (a held-out order) and condition, `eval.rollouts` seeded rollouts
+For every prompt demonstration of a test order (`collect.held_out_orders`, split 'prompt'; never
+the validation orders) and condition, `eval.rollouts` seeded rollouts
 of `eval.max_steps` control steps from the standard initial pose with observation noise. The
 conditions follow the policy's `policy.condition`:
 
@@ -14,7 +15,8 @@ conditions follow the policy's `policy.condition`:
 - none        none: an unconditioned policy (the prompt cannot reach it).
 
 `xskill ablate policy.condition z task none` puts the three side by side. Score: prompted
-sub-tasks completed in the prompted order (greedy) / number of sub-tasks.
+sub-tasks completed in the prompted order (greedy) / number of sub-tasks, pooled as the mean over
+the test orders, with a 95 % bootstrap interval over rollouts within each order (eval/metrics.py).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from xskill.config import Profile
 from xskill.data.frames import speed_up
 from xskill.data.sources import ArrayFrameSource
 from xskill.engine.pipeline import StageContext, StageFailed
-from xskill.eval.metrics import in_order_completed, summarise_rollouts
+from xskill.eval.metrics import in_order_completed, pooled_summary
 from xskill.eval.results import results_table
 from xskill.eval.rollout import ObservationSpec, prompt_skill, rollout
 from xskill.io.episode_store import EpisodeStore
@@ -200,8 +202,5 @@ def run(ctx: StageContext) -> dict:
 
 
 def summarise(rows: list[dict], conditions: list[str]) -> dict:
-    out = {}
-    for condition in conditions:
-        mine = [r for r in rows if r["condition"] == condition]
-        out[condition] = summarise_rollouts([r["prompted"] for r in mine], [r["completed"] for r in mine])
-    return out
+    """Per condition: pooled over the test orders with a 95 % interval, and per order."""
+    return {c: pooled_summary([r for r in rows if r["condition"] == c]) for c in conditions}

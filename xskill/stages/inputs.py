@@ -3,6 +3,8 @@ and ground-truth labels in the training frames' time base."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from xskill.data.frames import center_crop
@@ -17,6 +19,13 @@ def episodes_by_embodiment(ctx: StageContext) -> dict[str, list[EpisodeRecord]]:
     """Each embodiment's table rows, ordered as its episode store."""
     table = read_episodes(ctx.upstream("ingest") / "episodes.parquet")
     return {e: sorted((r for r in table if r.embodiment == e), key=lambda r: r.index) for e in EMBODIMENTS}
+
+
+def write_trained_on(path, records: dict[str, list[EpisodeRecord]]) -> None:
+    """The episodes a trainer learned from, per embodiment (id, split, sub-tasks): the run's own
+    record that no validation or test episode reached it."""
+    path.write_text(json.dumps({e: [{"id": r.id, "split": r.split, "tasks": list(r.tasks)} for r in rs]
+                                for e, rs in records.items()}, indent=1))
 
 
 def augmented_stores(ctx: StageContext) -> dict[str, EpisodeStore]:

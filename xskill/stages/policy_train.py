@@ -1,8 +1,8 @@
 """policy-train: the diffusion policy pi(a | s, c), trained on the robot episodes with their own
 ground-truth condition c (teacher forcing): the episode's z (`policy.condition: z`), a one-hot of
 the sub-task being done (`task`) or nothing (`none`). EMA weights and the normalisers are saved
-inside the checkpoint. With `policy.eval_every`, closed-loop rollouts of the held-out prompt
-order during training go into the curves."""
+inside the checkpoint. With `policy.eval_every`, closed-loop rollouts of the validation orders
+(never the test orders) during training go into the curves."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.eval.rollout import ObservationSpec, prompt_skill, rollout_scores
 from xskill.io.tables import EpisodeRecord, subtask_labels
-from xskill.stages.inputs import robot_episodes, task_vocabulary
+from xskill.stages.inputs import robot_episodes, task_vocabulary, write_trained_on
 from xskill.train.checkpoint import pick_device
 from xskill.train.distributed import train_data_parallel
 from xskill.train.policy import save_policy, train_policy
@@ -41,14 +41,14 @@ def with_condition(records: list[EpisodeRecord], episodes: list[dict], condition
 
 @dataclass
 class ClosedLoopCheck:
-    """Rollouts of the first held-out prompt order with the policy's own skill source (the robot
-    prompt's tracked z for a z-conditioned policy: SAT is trained beside, not before, this stage).
-    Rollout r uses the run's seed + r, not eval.seed, so a second evaluation seed reuses the policy.
-    Plain data until called, so a training process of its own can take it."""
+    """Rollouts of the validation prompts with the policy's own skill source (a prompt's tracked z
+    for a z-conditioned policy: SAT is trained beside, not before, this stage). Rollout r follows
+    prompt r mod the number of prompts, with the run's seed + r, not eval.seed, so a second
+    evaluation seed reuses the policy. Plain data until called, so a training process of its own
+    can take it."""
 
     profile: Profile
-    prompted: list[str]
-    prompt_episode: dict
+    prompts: list[tuple[list[str], dict]]  # per validation prompt: its order and its episode
     _env: object = None
 
     def __call__(self, policy) -> dict[str, float]:
@@ -58,17 +58,18 @@ class ClosedLoopCheck:
         if self._env is None:
             self._env = KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
                                    max_steps=profile.eval.max_steps)
-        skill = prompt_skill(policy, self.prompted, self.prompt_episode["z"], self.prompt_episode["obs"])
+        prompts = [(order, prompt_skill(policy, order, episode["z"], episode["obs"])) for order, episode in self.prompts]
         spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
         seeds = [profile.seed + r for r in range(profile.policy.eval_rollouts)]
-        return rollout_scores(self._env, policy, skill, spec, seeds, profile.eval.max_steps, self.prompted)
+        return rollout_scores(self._env, policy, prompts, spec, seeds, profile.eval.max_steps)
 
 
 def closed_loop_check(ctx: StageContext) -> ClosedLoopCheck:
-    prompt_records, prompt_episodes = robot_episodes(ctx, ctx.profile.policy.obs, split="prompt")
-    if not prompt_records:
-        raise StageFailed("policy-train: policy.eval_every needs a prompt demonstration (split 'prompt')")
-    return ClosedLoopCheck(ctx.profile, list(prompt_records[0].tasks), prompt_episodes[0])
+    records, episodes = robot_episodes(ctx, ctx.profile.policy.obs, split="validation")
+    if not records:
+        raise StageFailed("policy-train: policy.eval_every needs validation prompts (collect.validation_orders, "
+                          "split 'validation'); the test orders are never rolled out during training")
+    return ClosedLoopCheck(ctx.profile, [(list(r.tasks), ep) for r, ep in zip(records, episodes, strict=True)])
 
 
 def run(ctx: StageContext) -> dict:
@@ -83,6 +84,7 @@ def run(ctx: StageContext) -> dict:
             profile.engine.processes, pick_device(profile.engine.device), train_policy, episodes, profile.policy, ctx.work,
             seed=profile.seed, progress=training_progress(bar, "policy-train"), tasks=tasks, check=check)
     save_policy(ctx.out / "policy.pt", policy)
+    write_trained_on(ctx.out / "trained_on.json", {"robot": records})
     curves.write(ctx.out / "curves.parquet")
     last = curves.rows[-1]
     summary = {"steps": int(last["step"]), "final_loss": round(float(last["loss"]), 5)}

@@ -15,7 +15,7 @@ import torch
 
 from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
-from xskill.stages.inputs import robot_episodes
+from xskill.stages.inputs import robot_episodes, write_trained_on
 from xskill.train.checkpoint import pick_device
 from xskill.train.distributed import train_data_parallel
 from xskill.train.sat import save_sat, train_sat
@@ -24,7 +24,7 @@ from xskill.train.skill_discovery import load_skill_model
 
 def run(ctx: StageContext) -> dict:
     profile = ctx.profile
-    _, episodes = robot_episodes(ctx, profile.sat.obs)
+    records, episodes = robot_episodes(ctx, profile.sat.obs)
     if len(episodes) < 2:
         raise StageFailed("sat-train: needs at least two robot training episodes (one is held out)")
     skill_model = load_skill_model(ctx.upstream("skill-embed") / "model.pt", torch.device("cpu"))
@@ -34,6 +34,7 @@ def run(ctx: StageContext) -> dict:
             profile.engine.processes, pick_device(profile.engine.device), train_sat, episodes, profile.sat, ctx.work,
             seed=profile.seed, progress=training_progress(bar, "sat-train"), prototypes=prototypes)
     save_sat(ctx.out / "sat.pt", sat)
+    write_trained_on(ctx.out / "trained_on.json", {"robot": records})
     curves.write(ctx.out / "curves.parquet")
     (ctx.out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     shutil.rmtree(ctx.work, ignore_errors=True)

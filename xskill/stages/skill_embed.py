@@ -26,6 +26,7 @@ from xskill.stages.inputs import (
     episodes_by_embodiment,
     task_vocabulary,
     training_frame_labels,
+    write_trained_on,
 )
 from xskill.train.checkpoint import pick_device
 from xskill.train.distributed import train_data_parallel
@@ -113,12 +114,13 @@ def run(ctx: StageContext) -> dict:
     device = pick_device(profile.engine.device)
     stores = augmented_stores(ctx)
     records = episodes_by_embodiment(ctx)
-    train = {}
+    train, trained_on = {}, {}
     for embodiment in EMBODIMENTS:
-        chosen = [r.index for r in records[embodiment] if r.split == "train"]
-        if not chosen:
+        trained_on[embodiment] = [r for r in records[embodiment] if r.split == "train"]
+        if not trained_on[embodiment]:
             raise StageFailed(f"skill-embed: no {embodiment} training episodes (the skill space needs both embodiments)")
-        train[embodiment] = SubsetSource(ImageSource(stores[embodiment]), chosen)
+        train[embodiment] = SubsetSource(ImageSource(stores[embodiment]), [r.index for r in trained_on[embodiment]])
+    write_trained_on(ctx.out / "trained_on.json", trained_on)
 
     with progress_bar() as bar:
         check = alignment_check(ctx) if profile.skill.eval_every else None

@@ -7,7 +7,7 @@ Every sampled clip is augmented twice; loss = swav_coef * swapped prediction + t
 With `embodiment_adversary`, a small classifier learns to tell the embodiment from z while the
 encoder gets its gradient reversed (times that weight): z is pushed to carry nothing that says
 which embodiment it came from (domain-adversarial training). On the kitchen, at weight 1, it held
-both losses at their chance levels for 200 steps (README, "The skill lab").
+both losses at their chance levels for 200 steps (docs/lab/skill-lab.md).
 
 Curves carry the chance level of both losses (a uniform assignment scores ln K; a TCN that cannot
 tell its positive from `tcn_negatives` negatives scores ln(1 + negatives)), and with `eval_every`

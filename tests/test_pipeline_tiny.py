@@ -81,7 +81,10 @@ def test_tiny_profile_end_to_end(tiny_run):
     assert "## Code that produced each stage" in (tmp_path / "report" / "summary.md").read_text()
     for key in ("nmi", "retrieval_other_episodes/human_to_robot", "twin_rank/human_to_robot"):
         assert summary["skill_space"]["trained"][key] == metrics["trained"][key]
-    assert "| XSkill, paper (K = 128) | 95.8 | 89.4 | 70.2 |" in (tmp_path / "report" / "summary.md").read_text()
+    report_md = (tmp_path / "report" / "summary.md").read_text()
+    assert "| XSkill, paper (K = 128) | 95.8 | 89.4 | 70.2 |" in report_md
+    assert "| microwave > kettle > light_switch > slide_cabinet |" in report_md  # the per-order rows
+    assert all(len(r["ci"]) == 2 and r["ci"][0] <= r["score"] <= r["ci"][1] for r in results.values())
 
     viz = runner.invoke(app, ["viz", "--run", "tiny", "--runs-dir", str(tmp_path)], catch_exceptions=False)
     assert viz.exit_code == 0, viz.output  # every view, on real stage outputs

@@ -171,16 +171,17 @@ def report_markdown(report: dict[str, Any]) -> str:
               "[95 % bootstrap interval over rollouts, resampled within each order].", "",
               "| | Same x1 | Cross x1 | Cross x1.5 |", "|---|---|---|---|",
               f"| XSkill, paper (K = {k if k in PAPER_TABLE_1 else 128}) | {paper['same']} | {paper['cross_x1']} | {paper['cross_x1.5']} |"]
-    if results and "same" in results:
-        lines.append("| this run | " + " | ".join(score_with_interval(results.get(c)) for c in ("same", "cross_x1", "cross_x1.5")) + " |")
-        if any(r.get("orders") for r in results.values()):
-            columns = [c for c in CONDITION_ROWS if c in results]
-            lines += ["", "Per test order:", "", "| order | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns),
-                      *per_order_rows(results, columns)]
-    else:
-        lines.append("| this run | not evaluated with skills | | |")
     decomposition = [(report["run"], results)]
     decomposition += [(s["run"], s["results"]) for s in report["siblings"].get("policy.condition", {}).values()]
+    if results and "same" in results:
+        lines.append("| this run | " + " | ".join(score_with_interval(results.get(c)) for c in ("same", "cross_x1", "cross_x1.5")) + " |")
+        every = {c: r for _, rs in decomposition for c, r in (rs or {}).items()}  # with the task / none siblings
+        if any(r.get("orders") for r in every.values()):
+            columns = [c for c in CONDITION_ROWS if c in every]
+            lines += ["", "Per test order:", "", "| order | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns),
+                      *per_order_rows(every, columns)]
+    else:
+        lines.append("| this run | not evaluated with skills | | |")
     if any(results for _, results in decomposition):
         lines += ["", "## Every condition (decomposition)", "", *_conditions_table(decomposition)]
     if report["losses"]:

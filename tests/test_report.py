@@ -94,5 +94,5 @@ def test_report_marks_a_loss_within_noise_and_warns_of_mixed_code(tmp_path):
     assert len(summary["warnings"]) == 1 and "different code" in summary["warnings"][0]
     markdown = (out / "summary.md").read_text()
     assert "**Warning:** stages come from different code" in markdown
-    assert "| kitchen | aaaaaaa | bbbbbbb+changes |" in markdown
+    assert "| run | sat-train | evaluate |" in markdown and "| kitchen | bbbbbbb+changes | aaaaaaa |" in markdown  # DAG order
     assert "within noise" in markdown

@@ -22,6 +22,7 @@ import pyarrow.parquet as pq
 import yaml
 
 from xskill.engine.provenance import code_version, describe_version
+from xskill.engine.stages import load_stages
 from xskill.eval.metrics import bootstrap_pooled, interval, scores_by_order
 from xskill.eval.results import PAPER_TABLE_1, per_order_rows, score_with_interval
 
@@ -60,6 +61,8 @@ def run_summary(run_dir: Path) -> dict[str, Any]:
     lock = _json(run_dir / "xskill.lock.json") or {"stages": {}}
     profile = yaml.safe_load((run_dir / "profile.yaml").read_text()) if (run_dir / "profile.yaml").is_file() else {}
     skill = _json(run_dir / "prototype-cluster" / "metrics.json") or {}
+    order = list(load_stages())  # the DAG's order, not the lock file's
+    stages = dict(sorted(lock["stages"].items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)))
     return {
         "run": run_dir.name,
         "profile": profile.get("name"),
@@ -71,9 +74,9 @@ def run_summary(run_dir: Path) -> dict[str, Any]:
                         for space in ("trained", "untrained") if space in skill},
         "sat_heldout": _json(run_dir / "sat-train" / "metrics.json"),
         "policy_last_check": _last_check(run_dir / "policy-train" / "curves.parquet"),
-        "stage_seconds": {name: round(entry["duration_s"], 1) for name, entry in lock["stages"].items()
+        "stage_seconds": {name: round(entry["duration_s"], 1) for name, entry in stages.items()
                           if "duration_s" in entry and "adopted_from" not in entry},
-        "stage_commits": {name: describe_version(entry.get("code_version")) for name, entry in lock["stages"].items()},
+        "stage_commits": {name: describe_version(entry.get("code_version")) for name, entry in stages.items()},
         "adopted": {name: Path(entry["adopted_from"]).name for name, entry in lock["stages"].items()
                     if "adopted_from" in entry},
     }

@@ -2,13 +2,13 @@
 
 For every rollout of a SAT condition (same, cross_x1, ...) in `runs/<run>/evaluate`, at every step:
 SAT's z (recorded by evaluate) beside the z the `tracked` control would have given in that state
-(the robot prompt's z at its frame nearest the state, searched forward, as in evaluate). Each z is
+(the rollout's robot prompt's z at its frame nearest the state, searched forward, as in evaluate). Each z is
 read as the prompt frame whose z is nearest it (cosine), and that frame's sub-task: does SAT point
 at the sub-task the robot is in, one already done, or one still ahead?
 
     python bench/sat_vs_tracked.py --run runs/kitchen [--out docs/results/kitchen/sat-vs-tracked.json]
 
-Prints one row per condition and per prompted sub-task phase (the tracker's sub-task).
+Prints one row per condition, test order and prompted sub-task phase (the tracker's sub-task).
 """
 
 from __future__ import annotations
@@ -36,28 +36,33 @@ def unit(z: np.ndarray) -> np.ndarray:
     return z / np.maximum(np.linalg.norm(z, axis=-1, keepdims=True), 1e-8)
 
 
-def robot_prompt(run: Path) -> tuple[dict, np.ndarray, np.ndarray, list[str]]:
-    """The robot prompt's observations, z on the control clock, per-step sub-task and task order."""
-    record = next(r for r in read_episodes(run / "ingest" / "episodes.parquet")
-                  if r.embodiment == "robot" and r.split == "prompt")
-    raw = EpisodeStore.open(run / "ingest" / "robot.zarr").get_episode(record.index, ["qpos", "sim_state"])
-    source_index = EpisodeStore.open(run / "augment" / "robot.zarr").get_episode(record.index, ["source_index"])["source_index"]
-    z = EpisodeStore.open(run / "skill-embed" / "robot.zarr").get_episode(record.index)["z"]
-    return (robot_observations(raw, "state", None), z_at_control_steps(z, source_index, record.length),
-            subtask_labels(record, record.length), list(record.tasks))
+def robot_prompts(run: Path) -> dict[str, tuple[dict, np.ndarray, np.ndarray, list[str]]]:
+    """Per robot prompt of a test order: its observations, z on the control clock, per-step sub-task
+    and task order."""
+    prompts = {}
+    for record in read_episodes(run / "ingest" / "episodes.parquet"):
+        if record.embodiment != "robot" or record.split != "prompt":
+            continue
+        raw = EpisodeStore.open(run / "ingest" / "robot.zarr").get_episode(record.index, ["qpos", "sim_state"])
+        source_index = EpisodeStore.open(run / "augment" / "robot.zarr").get_episode(record.index, ["source_index"])["source_index"]
+        z = EpisodeStore.open(run / "skill-embed" / "robot.zarr").get_episode(record.index)["z"]
+        prompts[record.id] = (robot_observations(raw, "state", None), z_at_control_steps(z, source_index, record.length),
+                              subtask_labels(record, record.length), list(record.tasks))
+    return prompts
 
 
-def compare(run: Path) -> tuple[list[dict], list[str]]:
+def compare(run: Path) -> list[dict]:
     """Per SAT rollout and step: the prompted phase the tracker and SAT's z point at, their cosine
-    and SAT's lag in prompt frames; and the prompted order."""
+    and SAT's lag in prompt frames, each against the rollout's own robot prompt."""
     policy = load_policy(run / "policy-train" / "policy.pt")
-    prompt_obs, prompt_z, prompt_task, prompted = robot_prompt(run)
-    unit_prompt = unit(prompt_z)
+    prompts = robot_prompts(run)
     rows = [r for r in pq.read_table(run / "evaluate" / "rollouts.parquet").to_pylist()
             if r["condition"] != "tracked"]
     store = EpisodeStore.open(run / "evaluate" / "rollouts.zarr")
     out = []
     for row in rows:
+        prompt_obs, prompt_z, prompt_task, prompted = prompts[row["prompt_id"]]
+        unit_prompt = unit(prompt_z)
         arrays = store.get_episode(row["index"], ["z_pred", "sim_state"])
         states = robot_observations({"qpos": arrays["sim_state"][:, :N_ROBOT_JOINTS], "sim_state": arrays["sim_state"]}, "state", None)
         tracker = TrackedPromptSkill(policy, prompt_obs, prompt_z)
@@ -71,16 +76,18 @@ def compare(run: Path) -> tuple[list[dict], list[str]]:
         order = {t: k for k, t in enumerate(prompted)}
         tracked_phase = np.array([order.get(t, -1) for t in prompt_task[tracked_index]])
         sat_phase = np.array([order.get(t, -1) for t in prompt_task[sat_index]])
-        out.append({"condition": row["condition"], "seed": row["seed"], "score": row["score"],
+        out.append({"condition": row["condition"], "prompted": prompted, "seed": row["seed"], "score": row["score"],
                     "tracked_phase": tracked_phase, "sat_phase": sat_phase, "cosine": cosine,
                     "frame_lag": sat_index - tracked_index})
-    return out, prompted
+    return out
 
 
-def summarise(rollouts: list[dict], prompted: list[str]) -> list[dict]:
+def summarise(rollouts: list[dict]) -> list[dict]:
+    """Per condition and prompted order, over all steps and per sub-task phase (the tracker's)."""
     rows = []
-    for condition in sorted({r["condition"] for r in rollouts}):
-        mine = [r for r in rollouts if r["condition"] == condition]
+    groups = sorted({(r["condition"], tuple(r["prompted"])) for r in rollouts})
+    for condition, prompted in groups:
+        mine = [r for r in rollouts if r["condition"] == condition and tuple(r["prompted"]) == prompted]
         for phase in [None, *range(len(prompted))]:
             masks = [np.ones(len(r["cosine"]), bool) if phase is None else r["tracked_phase"] == phase for r in mine]
             if not sum(int(m.sum()) for m in masks):
@@ -91,7 +98,8 @@ def summarise(rollouts: list[dict], prompted: list[str]) -> list[dict]:
 
             tracked, sat = cat("tracked_phase"), cat("sat_phase")
             rows.append({
-                "condition": condition, "phase": "all" if phase is None else prompted[phase], "steps": len(tracked),
+                "condition": condition, "order": ">".join(prompted), "phase": "all" if phase is None else prompted[phase],
+                "steps": len(tracked),
                 "cosine_to_tracked": round(float(cat("cosine").mean()), 3),
                 "same_subtask": round(float((sat == tracked).mean()), 3),
                 "subtask_done": round(float((sat < tracked).mean()), 3),
@@ -109,10 +117,10 @@ def main() -> None:
     args = parser.parse_args()
     if not (args.run / "evaluate" / "rollouts.parquet").is_file():
         raise SystemExit(f"{args.run}: no evaluate/rollouts.parquet (run `xskill run --run {args.run.name}` first)")
-    rollouts, prompted = compare(args.run)
+    rollouts = compare(args.run)
     if not rollouts:
         raise SystemExit(f"{args.run}: no SAT rollouts (policy.condition is not z)")
-    rows = summarise(rollouts, prompted)
+    rows = summarise(rollouts)
     keys = list(rows[0])
     print("| " + " | ".join(keys) + " |\n|" + "---|" * len(keys))
     for row in rows:

@@ -14,7 +14,9 @@ run's training episodes, one rung of a ladder from easy to the real task:
 Frames are held in memory (the run's augment stores, read once). Every `skill.eval_every` steps,
 and at the end, skill-embed's alignment check runs on the first `--eval-episodes` training
 episodes of each side: NMI, distribution similarity, retrieval with and without the query's own
-episode, twin rank. Each run's curve goes to NAME/curves.parquet, its last check with the
+episode, twin rank. It reads the run's training episodes only (split `train`): no validation or
+test prompt reaches its training or its check, so what it selects is never fitted to the test
+orders. Each run's curve goes to NAME/curves.parquet, its last check with the
 settings to results.jsonl; `table` prints them. A second `train` with the same NAME and settings
 resumes or reuses the checkpoint.
 """

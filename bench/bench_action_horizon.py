@@ -11,6 +11,7 @@ Prints per horizon the in-order score, full-sequence success and per-sub-task co
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import time
@@ -37,8 +38,8 @@ def main() -> None:
     orders = profile.collect.validation_orders  # a setting is chosen here: never on the test orders
     if not orders:
         raise SystemExit(f"{args.run}: its profile has no collect.validation_orders to choose the horizon on")
-    env = KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
-                     max_steps=profile.eval.max_steps)
+    envs = [KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
+                       max_steps=profile.eval.max_steps) for _ in range(args.rollouts)]
     spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
     seeds = [profile.eval.seed + r for r in range(args.rollouts)]
     for horizon in map(int, args.horizons.split(",")):
@@ -46,9 +47,9 @@ def main() -> None:
         if not 1 <= horizon <= limit:
             raise SystemExit(f"action horizon {horizon}: must be 1-{limit} for this policy (pred_horizon - obs_horizon + 1)")
         policy.params = policy.params.model_copy(update={"action_horizon": horizon, "execution": "chunks"})
-        prompts = [(order, prompt_skill(policy, order)) for order in orders]
+        prompts = [(order, functools.partial(prompt_skill, policy, order)) for order in orders]
         started = time.perf_counter()
-        scores = rollout_scores(env, policy, prompts, spec, seeds, profile.eval.max_steps)
+        scores = rollout_scores(envs, policy, prompts, spec, seeds, profile.eval.max_steps)
         print(json.dumps({"run": args.run.name, "action_horizon": horizon, "rollouts": len(seeds),
                           **{k: round(v, 3) for k, v in scores.items()}, "seconds": round(time.perf_counter() - started)}),
               flush=True)

@@ -34,7 +34,7 @@ def main() -> None:
     start = time.perf_counter()
     demos = [demonstrate(s.order, seed=s.seed, max_steps=profile.sim.max_steps) for s in slots]
     physics = time.perf_counter() - start
-    renderer = SceneRenderer(kitchen.load_kitchen_model(), args.size, profile.sim.camera)
+    renderer = SceneRenderer(kitchen.load_render_model(), args.size, profile.sim.camera)
     renderer.render_states(demos[0].sim_state[:2])  # GL context warm-up
     start = time.perf_counter()
     for demo in demos:

@@ -21,7 +21,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from xskill.config import load_profile  # noqa: E402
 from xskill.engine.executor import LocalExecutor, RayExecutor  # noqa: E402
 from xskill.stages.collect import collect_slot, plan_slots  # noqa: E402
-from xskill.stages.evaluate import RolloutJob, run_rollout  # noqa: E402
+from xskill.stages.evaluate import RolloutJob, run_rollouts  # noqa: E402
 
 
 def timed_map(executor, fn, jobs) -> float:
@@ -40,9 +40,9 @@ def compare(name: str, fn, make_jobs, workers: int, ray: RayExecutor) -> None:
 
 def rollout_jobs(run: Path, rollouts: int) -> list[RolloutJob]:
     profile = load_profile(run / "profile.yaml")
-    order = tuple(profile.collect.held_out_orders[0])
+    order = tuple(profile.collect.validation_orders[0])
     models = (run / "policy-train" / "policy.pt", run / "sat-train" / "sat.pt")
-    return [RolloutJob("bench", "bench", "robot", order, seed, None, None, False, models, profile) for seed in range(rollouts)]
+    return [RolloutJob("bench", "bench", "robot", order, (seed,), None, None, 0, models, profile) for seed in range(rollouts)]
 
 
 def main() -> None:
@@ -71,7 +71,7 @@ def main() -> None:
     if args.run is None:
         print("rollouts: skipped (give --run with a trained task- or none-conditioned policy)")
         return
-    compare(f"{args.rollouts} rollouts of {args.run.name}", run_rollout, lambda: rollout_jobs(args.run, args.rollouts),
+    compare(f"{args.rollouts} rollouts of {args.run.name}", run_rollouts, lambda: rollout_jobs(args.run, args.rollouts),
             args.workers, ray)
 
 

@@ -8,9 +8,9 @@
 operator and retries, no render) and caches them under the lab folder, keyed by the profile's
 sim, collect and seed. `train` trains the project's task-conditioned policy (policy-train's loop
 and conditioning; `policy.condition` is set to `task`) on those demonstrations, then rolls it
-out on the profile's validation orders (`--orders test`: the test orders, for a report once the
-setting is chosen) and on each sub-task of the first of them alone from the start pose, with the
-profile's evaluation noise, seeds and step limit. For every rollout it records where it stopped:
+out on the profile's validation orders and on each sub-task of the first of them alone from the
+start pose, with the profile's evaluation noise, seeds and step limit. It never rolls out the test
+orders: a tuning tool that reads them makes the report worthless (`xskill evaluate` reads them). For every rollout it records where it stopped:
 the first sub-task not done in order, its distance to done, and whether the arm still moved.
 Each result is one line of `results.jsonl`; `table` prints them as a markdown table.
 A second `train` with the same NAME and settings resumes or reuses the checkpoint.
@@ -137,9 +137,9 @@ def train(args) -> None:
     policy, curve = train_policy(episodes, profile.policy, workdir, "cpu", seed=profile.seed, progress=progress,
                                  tasks=tasks)
     last = curve.rows[-1]
-    prompted = [list(o) for o in getattr(profile.collect, ORDER_ROLES[args.orders])]
+    prompted = [list(o) for o in profile.collect.validation_orders]
     if not prompted:
-        raise SystemExit(f"profile {profile.name}: no collect.{ORDER_ROLES[args.orders]} to roll out")
+        raise SystemExit(f"profile {profile.name}: no collect.validation_orders to roll out")
     orders = prompted + ([[t] for t in prompted[0]] if args.subtasks else [])
     for execution in args.execute or [execution_name(profile.policy)]:
         kind, _, value = execution.partition(":")
@@ -150,15 +150,12 @@ def train(args) -> None:
                "set": args.set + ([f"obs={'+'.join(args.obs_keys)}"] if args.obs_keys != list(STATE_KEYS) else []),
                "demos": len(episodes), "steps": int(last["step"]), "train_s": round(float(last["train_s"])),
                "final_loss": round(float(last["loss"]), 5), "threads": torch.get_num_threads(),
-               "rollouts": args.rollouts, "order_role": args.orders, "obs_noise": profile.eval.obs_noise, "max_steps": profile.eval.max_steps,
+               "rollouts": args.rollouts, "order_role": "validation", "obs_noise": profile.eval.obs_noise, "max_steps": profile.eval.max_steps,
                "orders": evaluate(policy, profile, orders, args.rollouts),
                "seconds_so_far": round(time.perf_counter() - started)}
         with open(args.lab / "results.jsonl", "a") as f:
             f.write(json.dumps(row) + "\n")
         print(json.dumps(row, indent=1), flush=True)
-
-
-ORDER_ROLES = {"validation": "validation_orders", "test": "held_out_orders"}
 
 
 def execution_name(params) -> str:
@@ -187,14 +184,14 @@ def main() -> None:
     parser.add_argument("--lab", type=Path, default=DEFAULT_LAB, help="the lab's folder (demos, checkpoints, results)")
     commands = parser.add_subparsers(dest="command", required=True)
     demos = commands.add_parser("demos", help="generate and cache a profile's physics-only demonstrations")
-    trainer = commands.add_parser("train", help="train a task-conditioned policy and roll it out")
+    trainer = commands.add_parser("train", help="train a task-conditioned policy and roll it out",
+                                  description="Train a task-conditioned policy and roll it out on the profile's "
+                                  "validation orders. The lab never rolls out the test orders: `xskill evaluate` does.")
     trainer.add_argument("name", help="names the checkpoint folder and the results row")
     for sub in (demos, trainer):
         sub.add_argument("--profile", default="kitchen")
         sub.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a profile override (repeatable)")
     trainer.add_argument("--rollouts", type=int, default=20, help="rollouts per prompted order")
-    trainer.add_argument("--orders", choices=ORDER_ROLES, default="validation",
-                         help="which orders to roll out: validation (default: for choosing a setting) or test")
     trainer.add_argument("--no-subtasks", dest="subtasks", action="store_false",
                          help="roll out the orders only, not each sub-task of the first order alone")
     trainer.add_argument("--threads", type=int, default=1, help="torch threads (one core per configuration)")

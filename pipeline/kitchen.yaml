@@ -57,6 +57,12 @@ skill:
   embed_batch: 256
 sat:
   tokens: 100
+  # The demo's skill tokens encoded once per demo, the state reading them by cross-attention, and
+  # batches of 16 demo chunks of 16 states: ~10x less work a step than the paper's layout
+  # (`layout: joint`, which reruns the transformer over the tokens for every state); see
+  # docs/lab/performance.md.
+  layout: cross
+  demos_per_batch: 16
   layers: 2
   # An epoch is every robot frame (~50k, ~171 steps of 256 after the held-out split). At 3 epochs
   # the loss was still falling fast (0.36 -> 0.10 over the last 400 steps; held-out MSE 0.131 vs

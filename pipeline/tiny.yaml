@@ -37,6 +37,8 @@ skill:
   embed_batch: 64
 sat:
   tokens: 32
+  layout: cross  # as kitchen
+  demos_per_batch: 8
   layers: 2
   ff: 128
   epochs: 8

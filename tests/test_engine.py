@@ -119,6 +119,20 @@ def test_code_change_reruns(toy):
     assert s["a"] == ("stale", ["code changed"]) and s["b"] == ("stale", ["upstream 'a' changed"])
 
 
+def test_stages_run_with_different_uncommitted_edits_are_named_by_the_report(toy):
+    """Two stages that read one module, run with different edits of it (no commit between them):
+    the report names the module and the stages. Without the edit, no warning."""
+    from xskill.eval.report import build_report
+
+    (toy / "src/toy/stage_b.py").write_text("from toy import lib  # noqa: F401\n" + STAGE_B)
+    run_dir = toy / "runs" / "r"
+    pipeline(toy).run()
+    assert build_report(run_dir, [])["warnings"] == []
+    (toy / "src/toy/lib.py").write_text("VERSION = 2\n")
+    pipeline(toy).run(only="b", force=True)
+    assert build_report(run_dir, [])["warnings"] == ["stages ran different code: toy.lib (r/a vs r/b)"]
+
+
 def test_missing_output_is_stale_and_never_run(toy):
     assert statuses(pipeline(toy))["a"] == ("never run", [])
     pipeline(toy).run()

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from xskill.eval.metrics import (
+    bootstrap_over_seeds,
     bootstrap_pooled,
     in_order_completed,
     interval,
@@ -58,3 +59,33 @@ def test_paired_replicates_make_a_condition_against_itself_exactly_zero():
     assert interval(replicates["a"] - replicates["b"]) == [0.0, 0.0]
     low, high = interval(replicates["c"] - replicates["a"])
     assert 0.0 < low <= high <= 0.25  # paired: a shift of every rollout is not lost in the spread of scores
+
+
+def test_rollouts_that_share_a_prompt_are_resampled_with_it():
+    """Two prompts of one order, one always done and one never: the rollouts within a prompt agree,
+    so the spread is the prompts'. Resampled as 100 independent rollouts, the interval would be a
+    few points wide; with the prompt drawn first it spans both prompts' outcomes."""
+    rows = _rows("same", PROMPT, [1.0] * 50, "p0") + _rows("same", PROMPT, [0.0] * 50, "p1")
+    (replicates,) = bootstrap_pooled(scores_by_order(rows)).values()
+    low, high = interval(replicates)
+    assert low == 0.0 and high == 1.0
+    one_prompt = _rows("same", PROMPT, [1.0, 0.0] * 50, "p0")
+    (flat,) = bootstrap_pooled(scores_by_order(one_prompt)).values()
+    assert interval(flat)[1] - interval(flat)[0] < 0.25
+
+
+def test_every_prompt_of_an_order_needs_the_same_rollout_count():
+    rows = _rows("same", PROMPT, [1.0] * 5, "p0") + _rows("same", PROMPT, [1.0] * 4, "p1")
+    with pytest.raises(ValueError, match="same number of rollouts"):
+        bootstrap_pooled(scores_by_order(rows))
+
+
+def test_seeds_are_resampled_before_rollouts():
+    """Two trained pipelines whose rollouts agree within each but differ between them: the interval
+    over seeds spans the gap between the two; each one's own interval does not."""
+    seed0 = scores_by_order(_rows("same", PROMPT, [1.0] * 50))
+    seed1 = scores_by_order(_rows("same", PROMPT, [0.5] * 50))
+    replicates = bootstrap_over_seeds([seed0, seed1])
+    assert interval(replicates["same"]) == [0.5, 1.0]
+    assert np.mean(replicates["same"]) == pytest.approx(0.75, abs=0.03)
+    assert interval(bootstrap_over_seeds([seed0, seed0])["same"]) == [1.0, 1.0]

@@ -12,11 +12,12 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
+from rich.console import Console
 from typer.testing import CliRunner
 
 from xskill.cli import app
 from xskill.config import REPO_ROOT, load_profile
-from xskill.engine.pipeline import StageContext
+from xskill.engine.pipeline import Pipeline, StageContext
 from xskill.engine.runs import read_lock
 from xskill.engine.stages import load_stages
 from xskill.io.episode_store import EpisodeStore
@@ -112,6 +113,68 @@ def test_no_validation_or_test_episode_reaches_a_trainer(tiny_run):
             assert not [e for e in episodes if e["split"] != "train" or tuple(e["tasks"]) in reserved], stage
 
 
+# Short trainings, checks off (they roll out the validation orders by design), and a preview setting
+# that keeps augment from being shared, so both copies derive their training frames from ingest.
+SHORT_TRAINING = ["skill.iterations=2", "skill.eval_every=0", "sat.epochs=1", "policy.epochs=1",
+                  "policy.eval_every=0", "augment.preview_clips=3"]
+TRAINED_WEIGHTS = {"skill-embed": "model.pt", "sat-train": "sat.pt", "policy-train": "policy.pt"}
+
+
+def poison_reserved_episodes(store_path: Path, reserved: set[int]) -> None:
+    """Rewrite an episode store with noise in every image and float array of the `reserved` episodes."""
+    original = store_path.with_name(store_path.name + ".clean")
+    store_path.rename(original)
+    clean = EpisodeStore.open(original)
+    rng = np.random.default_rng(0)
+    features = {k: (tuple(f["shape"]), f["dtype"]) for k, f in clean.features.items()}
+    with EpisodeStore.create(store_path, features, clean.fps) as poisoned:
+        for episode in range(clean.n_episodes):
+            arrays = clean.get_episode(episode)
+            if episode in reserved:
+                arrays = {k: rng.integers(0, 256, v.shape, dtype=np.uint8) if v.dtype == np.uint8
+                          else rng.normal(0, 5, v.shape).astype(v.dtype) if v.dtype.kind == "f" else v
+                          for k, v in arrays.items()}
+            poisoned.add_episode(arrays)
+    shutil.rmtree(original)
+
+
+def train_from_ingest(base: Path, run_dir: Path, poison: bool) -> dict[str, dict]:
+    """A run that shares the tiny run's collect and ingest (hard links), with the validation and test
+    episodes poisoned if asked, trained through policy-train; its trained weights per stage."""
+    profile = load_profile("tiny", SHORT_TRAINING)
+    pipeline = Pipeline(run_dir, profile, console=Console(quiet=True))
+    assert pipeline.adopt(base) == ["collect", "ingest"]
+    if poison:
+        table = read_episodes(run_dir / "ingest" / "episodes.parquet")
+        for embodiment in ("robot", "human"):
+            reserved = {r.index for r in table if r.embodiment == embodiment and r.split != "train"}
+            assert reserved
+            poison_reserved_episodes(run_dir / "ingest" / f"{embodiment}.zarr", reserved)
+    pipeline.run(until="policy-train")
+    return {stage: torch.load(run_dir / stage / name, weights_only=True) for stage, name in TRAINED_WEIGHTS.items()}
+
+
+def test_poisoned_validation_and_test_episodes_leave_every_trained_weight_unchanged(tiny_run, tmp_path):
+    """The validation and test episodes (frames, actions, joints: every image and float array)
+    replaced by noise: skill-embed, SAT and the policy train to the same bits as on the clean data."""
+    run, _ = tiny_run
+    clean = train_from_ingest(run, tmp_path / "clean", poison=False)
+    poisoned = train_from_ingest(run, tmp_path / "poisoned", poison=True)
+
+    def tensors(state, prefix=""):
+        for key, value in state.items():
+            if isinstance(value, dict):
+                yield from tensors(value, f"{prefix}{key}/")
+            elif isinstance(value, torch.Tensor):
+                yield f"{prefix}{key}", value
+
+    for stage in TRAINED_WEIGHTS:
+        ours, theirs = dict(tensors(clean[stage])), dict(tensors(poisoned[stage]))
+        assert ours.keys() == theirs.keys() and ours, stage
+        changed = [k for k in ours if not torch.equal(ours[k], theirs[k])]
+        assert not changed, f"{stage}: {changed[:5]}"
+
+
 def test_the_closed_loop_check_rolls_out_the_validation_orders(tiny_run):
     run, _ = tiny_run
     profile = load_profile("tiny")
@@ -120,7 +183,8 @@ def test_the_closed_loop_check_rolls_out_the_validation_orders(tiny_run):
     assert sorted({tuple(order) for order, _ in check.prompts}) == sorted(tuple(o) for o in profile.collect.validation_orders)
     lab = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "policy_lab.py"), "train", "--help"],
                          capture_output=True, text=True, timeout=120)
-    assert "default: for choosing a setting" in " ".join(lab.stdout.split())
+    assert lab.returncode == 0 and "--orders" not in lab.stdout  # no lab rolls out the test orders
+    assert "never rolls out the test orders" in " ".join(lab.stdout.split())
 
 
 def test_evaluate_on_ray_gives_the_same_rollouts(tiny_run):

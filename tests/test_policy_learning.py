@@ -13,6 +13,7 @@ from xskill.eval.rollout import (
     rollout,
     where_stopped,
 )
+from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
 from xskill.sim.kitchen import CONTROL_TIMESTEP, KitchenEnv
 from xskill.sim.teleop import demonstrate
 from xskill.stages.inputs import demonstration_episode
@@ -63,3 +64,31 @@ def test_a_short_training_opens_the_microwave(tmp_path, one_thread):
     env = KitchenEnv(render_size=None, obs_noise=0.01, max_steps=MAX_STEPS)
     done = [rollout(env, policy, TaskSkill(policy, [TASK]), SPEC, seed, MAX_STEPS)[0] for seed in range(3)]
     assert sum(d == [TASK] for d in done) >= 2, f"completed {done}"
+
+
+def test_rollouts_side_by_side_act_as_each_alone():
+    """evaluate batches the policy calls of parallel rollouts; each rollout draws its noise from its
+    own seed, so its actions are the ones it takes alone (to float rounding of the batched call)."""
+    import torch
+
+    from xskill.eval.rollout import rollouts
+
+    torch.manual_seed(0)
+    params = PolicyParams(obs="state", condition="task", network="mlp", mlp_width=64, mlp_depth=2, pred_horizon=8,
+                          action_horizon=4, prediction="sample")
+    env = KitchenEnv(render_size=None, obs_noise=0.01, max_steps=16)
+    obs, _ = env.reset(seed=0)
+    lowdim = {k: np.asarray(obs[k], np.float32)[None] + np.random.default_rng(0).normal(0, 0.3, (64, obs[k].shape[0]))
+              for k in ("qpos", "object_qpos")}
+    policy = SkillConditionedDiffusionPolicy({k: v.shape[1:] for k, v in lowdim.items()}, 9, 1, params, [TASK])
+    policy.fit_normalizers(lowdim, lowdim["qpos"][:, None, :].repeat(8, axis=1))
+    policy.eval()
+    seeds = [3, 4, 5]
+    alone = [rollout(KitchenEnv(render_size=None, obs_noise=0.01, max_steps=16), policy, TaskSkill(policy, [TASK]),
+                     SPEC, seed, 16)[1] for seed in seeds]
+    envs = [KitchenEnv(render_size=None, obs_noise=0.01, max_steps=16) for _ in seeds]
+    together = [record for _, record in rollouts(envs, policy, [TaskSkill(policy, [TASK]) for _ in seeds], SPEC, seeds, 16)]
+    for one, batched in zip(alone, together, strict=True):
+        assert len(batched.action) == 16
+        np.testing.assert_allclose(np.array(batched.action), np.array(one.action), atol=1e-4)
+    assert not np.allclose(together[0].action[0], together[1].action[0])  # each seed its own noise

@@ -80,8 +80,10 @@ def test_report_marks_a_loss_within_noise_and_warns_of_mixed_code(tmp_path):
     same_rows = _rollout_rows("same", same)
     rows = _rollout_rows("tracked", tracked) + same_rows + [r | {"condition": "cross_x1"} for r in same_rows]
     pq.write_table(pa.Table.from_pylist(rows), tmp_path / "kitchen" / "evaluate" / "rollouts.parquet")
-    lock = {"stages": {"evaluate": {"duration_s": 1.0, "code_version": {"commit": "aaaaaaa", "dirty": False}},
-                       "sat-train": {"duration_s": 1.0, "code_version": {"commit": "bbbbbbb", "dirty": True}}}}
+    lock = {"stages": {"evaluate": {"duration_s": 1.0, "code_version": {"commit": "aaaaaaa", "dirty": False},
+                                    "code_modules": {"xskill.models.sat": "1111", "xskill.stages.evaluate": "3333"}},
+                       "sat-train": {"duration_s": 1.0, "code_version": {"commit": "bbbbbbb", "dirty": True},
+                                     "code_modules": {"xskill.models.sat": "2222", "xskill.stages.sat_train": "4444"}}}}
     (tmp_path / "kitchen" / "xskill.lock.json").write_text(json.dumps(lock))
     out = tmp_path / "report"
     result = CliRunner().invoke(app, ["report", "--run", "kitchen", "--runs-dir", str(tmp_path), "--out", str(out)])
@@ -91,8 +93,53 @@ def test_report_marks_a_loss_within_noise_and_warns_of_mixed_code(tmp_path):
     assert losses["same"]["lost"] == 0.25 and not losses["same"]["within_noise"] and losses["same"]["lost_ci"][0] > 0
     assert losses["cross_x1"]["lost_ci"] == [0.0, 0.0] and losses["cross_x1"]["within_noise"]
     assert summary["stage_commits"] == {"evaluate": "aaaaaaa", "sat-train": "bbbbbbb+changes"}
-    assert len(summary["warnings"]) == 1 and "different code" in summary["warnings"][0]
+    assert summary["warnings"] == ["stages ran different code: xskill.models.sat (kitchen/sat-train vs kitchen/evaluate)"]
     markdown = (out / "summary.md").read_text()
-    assert "**Warning:** stages come from different code" in markdown
+    assert "**Warning:** stages ran different code" in markdown
     assert "| run | sat-train | evaluate |" in markdown and "| kitchen | bbbbbbb+changes | aaaaaaa |" in markdown  # DAG order
     assert "within noise" in markdown
+
+
+def test_a_commit_that_changes_no_code_raises_no_warning(tmp_path):
+    _run(tmp_path, "kitchen", {"same": 0.5}, policy={"condition": "z"})
+    same_code = {"xskill.models.sat": "1111"}
+    lock = {"stages": {"sat-train": {"duration_s": 1.0, "code_version": {"commit": "aaaaaaa", "dirty": False},
+                                     "code_modules": same_code},
+                       "evaluate": {"duration_s": 1.0, "code_version": {"commit": "bbbbbbb", "dirty": False},
+                                    "code_modules": same_code}}}
+    (tmp_path / "kitchen" / "xskill.lock.json").write_text(json.dumps(lock))
+    result = CliRunner().invoke(app, ["report", "--run", "kitchen", "--runs-dir", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert json.loads((tmp_path / "kitchen" / "summary.json").read_text())["warnings"] == []
+
+
+def test_report_over_two_seeds_pools_them_and_keeps_a_loss_only_both_show(tmp_path):
+    """A run and its seed=1 sibling: each seed's Table 1, the mean with an interval over seeds, and
+    a loss counted only when both seeds' own intervals show it."""
+    orders = ["microwave>kettle", "kettle>microwave"]
+    seed_scores = {  # per seed: tracked, same, cross_x1 (every rollout of a condition alike)
+        "0": {"tracked": 1.0, "same": 0.5, "cross_x1": 0.25},
+        "1": {"tracked": 1.0, "same": 0.5, "cross_x1": 0.5},  # across embodiments: lost by seed 0 only
+    }
+    for seed, name in (("0", "kitchen"), ("1", "kitchen-seed-1")):
+        _run(tmp_path, name, seed_scores[seed], seed=int(seed), policy={"condition": "z"})
+        rows = [r for c, v in seed_scores[seed].items() for r in _rollout_rows(c, {o: [v] * 10 for o in orders})]
+        pq.write_table(pa.Table.from_pylist(rows), tmp_path / name / "evaluate" / "rollouts.parquet")
+    out = tmp_path / "report"
+    result = CliRunner().invoke(app, ["report", "--run", "kitchen", "--runs-dir", str(tmp_path), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    seeds = summary["over_seeds"]
+    assert seeds["seeds"] == ["0", "1"]
+    assert seeds["conditions"]["cross_x1"]["score"] == 0.375
+    assert seeds["conditions"]["cross_x1"]["ci"] == [0.25, 0.5]  # the spread is the seeds'
+    assert seeds["conditions"]["same"]["ci"] == [0.5, 0.5]
+    losses = {r["to"]: r for r in summary["losses"]}
+    assert losses["same"]["every_seed_shows_it"] and not losses["same"]["within_noise"]
+    assert losses["cross_x1"]["lost_by_seed"] == {"0": 0.25, "1": 0.0}
+    assert losses["cross_x1"]["within_noise"] and not losses["cross_x1"]["every_seed_shows_it"]
+    markdown = (out / "summary.md").read_text()
+    assert "| seed 0 (this run) | 50.0 | 25.0 | - |" in markdown
+    assert "| seed 1 (kitchen-seed-1) | 50.0 | 50.0 | - |" in markdown
+    assert "| **mean over seeds 0, 1** | **50.0 [50.0, 50.0]** | **37.5 [25.0, 50.0]** | **-** |" in markdown
+    assert "Ablation over seed" not in markdown

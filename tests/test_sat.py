@@ -37,15 +37,16 @@ def test_tokens_are_redrawn_and_keep_time_order():
         sample_skill_indices(0, 4, rng)
 
 
-def tiny_sat(obs_kind="state", shapes=None):
-    params = SatParams(tokens=6, layers=2, heads=2, ff=32)
+def tiny_sat(obs_kind="state", shapes=None, layout="joint"):
+    params = SatParams(tokens=6, layers=2, heads=2, ff=32, layout=layout)
     return SkillAlignmentTransformer(
         obs_kind, shapes or {"qpos": (9,), "object_qpos": (21,)}, 8, params, feature_dim=16
     )
 
 
-def test_sat_predicts_one_z_per_observation():
-    sat = tiny_sat()
+@pytest.mark.parametrize("layout", ["joint", "cross"])
+def test_sat_predicts_one_z_per_observation(layout):
+    sat = tiny_sat(layout=layout)
     obs = {"qpos": torch.randn(4, 9), "object_qpos": torch.randn(4, 21)}
     assert sat(obs, torch.randn(4, 6, 8)).shape == (4, 8)
     with pytest.raises(ValueError, match="6 skill tokens"):
@@ -66,3 +67,33 @@ def test_saved_sat_loads_with_weights_only(tmp_path):
     obs = {"qpos": torch.randn(3, 9), "object_qpos": torch.randn(3, 21)}
     tokens = torch.randn(3, 6, 8)
     assert torch.equal(loaded.predict(obs, tokens), sat.predict(obs, tokens))
+
+
+@pytest.mark.parametrize("layout", ["joint", "cross"])
+def test_a_demo_encoded_once_reads_as_one_per_state(layout):
+    """States that share a demo through demo_index get the z they get with the demo repeated per
+    state, and a state's z does not depend on which other states share its batch."""
+    torch.manual_seed(0)
+    sat = tiny_sat(layout=layout).eval()
+    obs = {"qpos": torch.randn(5, 9), "object_qpos": torch.randn(5, 21)}
+    demos = torch.randn(2, 6, 8)
+    demo_index = torch.tensor([0, 1, 1, 0, 1])
+    shared = sat.predict(obs, demos, demo_index)
+    repeated = sat.predict(obs, demos[demo_index])
+    torch.testing.assert_close(shared, repeated, rtol=1e-5, atol=1e-6)
+    alone = sat.predict({k: v[2:3] for k, v in obs.items()}, demos[1:2])
+    torch.testing.assert_close(alone, shared[2:3], rtol=1e-5, atol=1e-6)
+
+
+def test_demo_chunk_batches_hold_few_demos_and_every_state_once():
+    from xskill.data.windows import SkillAlignmentSamples
+
+    lengths = [37, 50, 12, 64]
+    episodes = [{"obs": {"qpos": np.zeros((n, 9), np.float32)}, "z": np.zeros((n, 4), np.float32)} for n in lengths]
+    samples = SkillAlignmentSamples(episodes)
+    batches = samples.demo_chunk_batches(batch=16, demos_per_batch=2, rng=np.random.default_rng(0))
+    assert np.array_equal(np.sort(np.concatenate(batches)), np.arange(sum(lengths)))
+    assert all(len(np.unique(samples.episode_of[b])) <= 2 and len(b) <= 16 for b in batches)
+    batch = samples.batch(batches[0], np.arange(4 * 6 * 4, dtype=np.float32).reshape(4, 6, 4))
+    assert np.array_equal(batch["skill_tokens"][batch["demo_index"], 0, 0],
+                          samples.episode_of[batches[0]] * 24.0)

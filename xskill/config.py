@@ -180,6 +180,12 @@ class SatParams(Section):
     obs: Literal["state", "image+proprio"] = Field("state", description="what the state encoder sees")
     image_feature: int = Field(64, ge=1, description="state feature width (ResNet18 output for images)")
     tokens: int = Field(100, ge=1, description="N_SAT skill tokens per demonstration")
+    layout: Literal["joint", "cross"] = Field(
+        "joint", description="joint: state and skill tokens in one transformer (the paper's); cross: the demo "
+        "encoded once, the state reads it by cross-attention")
+    demos_per_batch: int = Field(
+        0, ge=0, description="0: a batch is random states; n: the states of n demo chunks, so each demo is encoded "
+        "once for many states (layout cross)")
     layers: int = Field(16, ge=1)
     heads: int = Field(4, ge=1)
     ff: int = Field(512, ge=8)
@@ -241,7 +247,8 @@ class EvalParams(Section):
     obs_noise: float = Field(0.01, ge=0, description="std of the noise on observed joint and object positions")
     speeds: list[float] = Field([1.0, 1.5], description="playback speeds of the other embodiment's prompt")
     seed: int = Field(0, ge=0, description="rollout r uses seed + r (the paper: seeds 0-49)")
-    record_frames: int = Field(1, ge=0, description="rollouts per condition and prompt rendered for the viewer")
+    record_frames: int = Field(1, ge=0, description="rollouts per condition rendered for the viewer (of the first test prompt)")
+    batch: int = Field(25, ge=1, description="rollouts a worker runs side by side, their policy calls batched")
 
 
 class Profile(Section):

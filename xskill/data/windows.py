@@ -113,12 +113,28 @@ class SkillAlignmentSamples(EpisodeArrays):
         return np.stack([sample_skill_tokens(z_list, n, rng) for z_list in self.z_lists])
 
     def batch(self, indices: np.ndarray, skill_tokens: np.ndarray) -> dict[str, Any]:
-        """-> {"obs": {key: (B, ...)}, "skill_tokens": (B, n, D), "z": (B, D)} numpy arrays."""
+        """-> {"obs": {key: (B, ...)}, "skill_tokens": (U, n, D) of the U episodes the states come
+        from, "demo_index": (B,) each state's row in it, "z": (B, D)} numpy arrays."""
+        episodes, demo_index = np.unique(self.episode_of[indices], return_inverse=True)
         return {
             "obs": {k: v[indices] for k, v in self.obs.items()},
-            "skill_tokens": skill_tokens[self.episode_of[indices]],
+            "skill_tokens": skill_tokens[episodes],
+            "demo_index": demo_index.astype(np.int64),
             "z": self.z[indices],
         }
+
+    def demo_chunk_batches(self, batch: int, demos_per_batch: int, rng: np.random.Generator) -> list[np.ndarray]:
+        """One epoch of sample indices in batches of `demos_per_batch` chunks, each chunk
+        batch / demos_per_batch random states of one episode; every state once."""
+        chunk = max(batch // demos_per_batch, 1)
+        starts = np.concatenate([[0], np.cumsum(self.lengths)])
+        chunks = []
+        for e in range(len(self.lengths)):
+            states = starts[e] + rng.permutation(self.lengths[e])
+            chunks += [states[i : i + chunk] for i in range(0, len(states), chunk)]
+        order = rng.permutation(len(chunks))
+        return [np.concatenate([chunks[c] for c in order[i : i + demos_per_batch]])
+                for i in range(0, len(order), demos_per_batch)]
 
 
 def add_observation_noise(obs: Mapping[str, torch.Tensor], std: float, generator: torch.Generator) -> dict[str, torch.Tensor]:

@@ -137,10 +137,10 @@ def _parsed_imports(path: Path, module: str, size: int, mtime_ns: int) -> frozen
 SCHEMA_MODULES = frozenset({"xskill.config"})
 
 
-def code_hash(module: str) -> str:
-    """Hash of the source of `module` and every module of its package that it reaches through
-    imports (third-party code is pinned by the install, not hashed; the profile schema is covered
-    by the parameter values)."""
+def module_hashes(module: str) -> dict[str, str]:
+    """Per module of the package that `module` runs (itself and every module it reaches through
+    imports; third-party code is pinned by the install, not hashed; the profile schema is covered
+    by the parameter values): the hash of its source."""
     top = importlib.import_module(module.split(".")[0])
     root = Path(top.__file__).resolve().parents[1]
     seen: dict[str, Path] = {}
@@ -156,11 +156,12 @@ def code_hash(module: str) -> str:
         parts = name.split(".")
         todo += [".".join(parts[:i]) for i in range(1, len(parts))]  # parent packages run too
         todo += sorted(_imports(path, name))
-    digest = hashlib.sha256()
-    for name in sorted(seen):
-        digest.update(name.encode())
-        digest.update(seen[name].read_bytes())
-    return digest.hexdigest()[:16]
+    return {name: hashlib.sha256(seen[name].read_bytes()).hexdigest()[:16] for name in sorted(seen)}
+
+
+def code_hash(module: str) -> str:
+    """One hash of all the code `module` runs (`module_hashes`)."""
+    return hashlib.sha256(json.dumps(module_hashes(module), sort_keys=True).encode()).hexdigest()[:16]
 
 
 def stage_command(spec: StageSpec) -> str:

@@ -20,7 +20,14 @@ from rich.console import Console
 
 from xskill.config import Profile
 from xskill.engine.executor import Executor, make_executor
-from xskill.engine.fingerprint import Components, HashCache, code_hash, input_hashes, param_values
+from xskill.engine.fingerprint import (
+    Components,
+    HashCache,
+    code_hash,
+    input_hashes,
+    module_hashes,
+    param_values,
+)
 from xskill.engine.provenance import code_version
 from xskill.engine.runs import read_lock, write_lock
 from xskill.engine.stages import StageSpec, load_stages
@@ -235,6 +242,7 @@ class Pipeline:
             "duration_s": round(time.time() - started, 3),
             "counts": counts,
             "code_version": code_version(),
+            "code_modules": module_hashes(self.stages[name].module),
         }
         write_lock(self.run_dir, lock)
         shutil.rmtree(work, ignore_errors=True)

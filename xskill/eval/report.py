@@ -23,7 +23,7 @@ import yaml
 
 from xskill.engine.provenance import code_version, describe_version
 from xskill.engine.stages import load_stages
-from xskill.eval.metrics import bootstrap_pooled, interval, scores_by_order
+from xskill.eval.metrics import bootstrap_over_seeds, bootstrap_pooled, interval, scores_by_order
 from xskill.eval.results import PAPER_TABLE_1, per_order_rows, score_with_interval
 
 SKILL_METRICS = ("nmi", "distribution_similarity", "retrieval/human_to_robot", "retrieval/robot_to_human",
@@ -77,6 +77,8 @@ def run_summary(run_dir: Path) -> dict[str, Any]:
         "stage_seconds": {name: round(entry["duration_s"], 1) for name, entry in stages.items()
                           if "duration_s" in entry and "adopted_from" not in entry},
         "stage_commits": {name: describe_version(entry.get("code_version")) for name, entry in stages.items()},
+        "stage_code": {name: entry.get("code_modules") or {"(stage)": (entry.get("components") or {}).get("code")}
+                       for name, entry in stages.items()},
         "adopted": {name: Path(entry["adopted_from"]).name for name, entry in lock["stages"].items()
                     if "adopted_from" in entry},
     }
@@ -108,28 +110,80 @@ def score_losses(scores: dict[str, float], replicates: dict[str, np.ndarray] | N
 
 
 def version_warnings(report: dict[str, Any]) -> list[str]:
-    """A warning when the stages of the run and its siblings were produced by different code."""
-    versions = {}
+    """A warning when the stages of the run and its siblings ran different code: a module that two
+    of them read with different source (uncommitted edits included), or, for entries recorded
+    before per-module hashes, one stage whose code hash differs between the run and a sibling.
+    Commits are not compared: a docs-only commit between two stages changes no code."""
+    seen: dict[str, dict[str, list[str]]] = {}  # module -> its source hash -> the stages that ran it
     for summary in [report, *(s for values in report["siblings"].values() for s in values.values())]:
-        for stage, version in summary["stage_commits"].items():
-            versions.setdefault(version, []).append(f"{summary['run']}/{stage}")
-    if len(versions) <= 1:
+        for stage, modules in summary.get("stage_code", {}).items():
+            for module, digest in modules.items():
+                key = f"{stage} code" if module == "(stage)" else module
+                if digest is not None:
+                    seen.setdefault(key, {}).setdefault(digest, []).append(f"{summary['run']}/{stage}")
+    differing = {module: versions for module, versions in seen.items() if len(versions) > 1}
+    if not differing:
         return []
-    return ["stages come from different code: " + "; ".join(f"{v}: {', '.join(where)}" for v, where in sorted(versions.items()))]
+    parts = [f"{module} ({' vs '.join(', '.join(where) for where in versions.values())})"
+             for module, versions in sorted(differing.items())]
+    return ["stages ran different code: " + "; ".join(parts)]
+
+
+def _conditions_of(run_dir: Path, summary: dict, condition_runs: list[Path]) -> tuple[dict[str, float], list[dict]]:
+    """A trained pipeline's scores and rollout rows: the run's conditions and those of its
+    `policy.condition` siblings (task / none)."""
+    scores, rows = {c: r["score"] for c, r in (summary["results"] or {}).items()}, _rollout_rows(run_dir)
+    for folder in condition_runs:
+        scores |= {c: r["score"] for c, r in (_json(folder / "evaluate" / "results.json") or {}).items()}
+        rows += _rollout_rows(folder)
+    return scores, rows
+
+
+def over_seeds(pipelines: list[tuple[str, dict[str, float], list[dict]]], losses: list[dict]) -> dict[str, Any]:
+    """Pipelines trained with different seeds, as (seed, scores, rollout rows): per condition every
+    seed's score, their mean and an interval that resamples seeds, then prompts and rollouts
+    (`bootstrap_over_seeds`). Marks each loss of `losses` (the first seed's) as noise unless every
+    seed's own paired interval shows it, and adds the loss's interval over seeds."""
+    conditions = [c for c in CONDITION_ROWS if all(c in scores for _, scores, _ in pipelines)]
+    replicates = bootstrap_over_seeds([scores_by_order([r for r in rows if r["condition"] in conditions])
+                                       for _, _, rows in pipelines])
+    table = {c: {"score": float(np.mean([scores[c] for _, scores, _ in pipelines])), "ci": interval(replicates[c]),
+                 "per_seed": {seed: scores[c] for seed, scores, _ in pipelines}} for c in conditions}
+    per_seed_losses = [{(r["from"], r["to"]): r for r in score_losses(scores, bootstrap_pooled(scores_by_order(rows)))}
+                       for _, scores, rows in pipelines]
+    for row in losses:
+        key = (row["from"], row["to"])
+        mine = [seed_losses.get(key) for seed_losses in per_seed_losses]
+        if any(m is None or "lost_ci" not in m for m in mine):
+            row["seeds_with_it"] = sum(m is not None for m in mine)
+            continue
+        row["lost_by_seed"] = {seed: m["lost"] for (seed, _, _), m in zip(pipelines, mine, strict=True)}
+        row["every_seed_shows_it"] = (all(m["lost_ci"][0] > 0 for m in mine) or all(m["lost_ci"][1] < 0 for m in mine))
+        row["within_noise"] = not row["every_seed_shows_it"]
+        before, after = row["from"], row["to"]
+        if after in replicates and (before == "perfect" or before in replicates):
+            row["lost_ci_over_seeds"] = interval((1.0 if before == "perfect" else replicates[before]) - replicates[after])
+    return {"seeds": [seed for seed, _, _ in pipelines], "conditions": table}
 
 
 def build_report(run_dir: Path, siblings: list[tuple[str, str, Path]]) -> dict[str, Any]:
-    """The run and the sibling runs of its ablations, as (param, value, run folder)."""
+    """The run and the sibling runs of its ablations, as (param, value, run folder). Siblings over
+    `seed` are whole pipelines trained again; their own `policy.condition` siblings join them."""
     report = run_summary(run_dir) | {"commit": describe_version(code_version())}
     report["siblings"] = {}
     for param, value, sibling in siblings:
         report["siblings"].setdefault(param, {})[value] = run_summary(sibling)
-    scores, rows = {}, []
-    for folder, summary in [(run_dir, report)] + [(sibling, report["siblings"][param][value])
-                                                  for param, value, sibling in siblings if param == "policy.condition"]:
-        scores |= {c: r["score"] for c, r in (summary["results"] or {}).items()}
-        rows += _rollout_rows(folder)
+    condition_runs = [sibling for param, _, sibling in siblings if param == "policy.condition"]
+    scores, rows = _conditions_of(run_dir, report, condition_runs)
     report["losses"] = score_losses(scores, bootstrap_pooled(scores_by_order(rows)) if rows else None)
+    seed_runs = [(value, sibling) for param, value, sibling in siblings if param == "seed"]
+    if seed_runs and rows:
+        pipelines = [(str(report["profile_values"].get("seed", 0)), scores, rows)]
+        for value, sibling in seed_runs:
+            theirs = sorted(sibling.parent.glob(f"{sibling.name}-policy.condition-*"))
+            pipelines.append((value, *_conditions_of(sibling, report["siblings"]["seed"][value], theirs)))
+            report["siblings"]["seed"][value]["condition_runs"] = [p.name for p in theirs]
+        report["over_seeds"] = over_seeds(pipelines, report["losses"])
     report["warnings"] = version_warnings(report)
     return report
 
@@ -171,12 +225,31 @@ def report_markdown(report: dict[str, Any]) -> str:
     lines += [f"**Warning:** {w}." for w in report.get("warnings", [])]
     results = report["results"]
     lines += ["## Table 1", "", "% of prompted sub-tasks completed in the prompted order: the mean over the test orders "
-              "[95 % bootstrap interval over rollouts, resampled within each order].", "",
+              "[95 % bootstrap interval: prompts, then rollouts within each prompt, resampled within each order].", "",
               "| | Same x1 | Cross x1 | Cross x1.5 |", "|---|---|---|---|",
               f"| XSkill, paper (K = {k if k in PAPER_TABLE_1 else 128}) | {paper['same']} | {paper['cross_x1']} | {paper['cross_x1.5']} |"]
     decomposition = [(report["run"], results)]
     decomposition += [(s["run"], s["results"]) for s in report["siblings"].get("policy.condition", {}).values()]
-    if results and "same" in results:
+    seeds = report.get("over_seeds")
+    if results and "same" in results and seeds:
+        table = seeds["conditions"]
+        for seed in seeds["seeds"]:
+            name = "this run" if seed == seeds["seeds"][0] else report["siblings"]["seed"][seed]["run"]
+            seed_results = results if seed == seeds["seeds"][0] else report["siblings"]["seed"][seed]["results"]
+            lines.append(f"| seed {seed} ({name}) | " + " | ".join(score_with_interval(seed_results.get(c))
+                                                              for c in ("same", "cross_x1", "cross_x1.5")) + " |")
+        lines.append(f"| **mean over seeds {', '.join(seeds['seeds'])}** | " + " | ".join(
+            f"**{score_with_interval(table.get(c))}**" for c in ("same", "cross_x1", "cross_x1.5")) + " |")
+        lines += ["", "Each seed is the whole pipeline trained again (other training draws and initialisations). "
+                  "The mean's interval resamples the seeds (with replacement, as many as there are), then for each "
+                  "drawn seed the prompts within each order and the rollouts within each prompt; a seed's own interval "
+                  "resamples its prompts and rollouts only. With two seeds the interval over seeds is wide by "
+                  "construction: half of its draws hold one seed twice.", "",
+                  "| condition | " + " | ".join(f"seed {seed}" for seed in seeds["seeds"]) + " | mean [interval over seeds] |",
+                  "|---|" + "---|" * (len(seeds["seeds"]) + 1)]
+        lines += [f"| {c} | " + " | ".join(_pct(r["per_seed"][seed]) for seed in seeds["seeds"]) + f" | {score_with_interval(r)} |"
+                  for c, r in table.items()]
+    elif results and "same" in results:
         lines.append("| this run | " + " | ".join(score_with_interval(results.get(c)) for c in ("same", "cross_x1", "cross_x1.5")) + " |")
         every = {c: r for _, rs in decomposition for c, r in (rs or {}).items()}  # with the task / none siblings
         if any(r.get("orders") for r in every.values()):
@@ -190,12 +263,22 @@ def report_markdown(report: dict[str, Any]) -> str:
     if report["losses"]:
         lines += ["", "## Where the score is lost", "",
                   "Each condition differs from the one before it by one part of XSkill. The interval of a loss is paired "
-                  "(the same prompts and seeds resampled for both conditions); 'within noise' marks one that includes 0.", "",
-                  "| from | to | score | lost [95 % interval] | part that differs |", "|---|---|---|---|---|"]
-        lines += [f"| {r['from']} | {r['to']} | {_pct(r['score_from'])} -> {_pct(r['score_to'])} | {_loss_cell(r)} | "
-                  f"{r['part'] if r['lost'] > 0 else 'nothing lost'} |" for r in report["losses"]]
+                  "(the same prompts and seeds resampled for both conditions); 'within noise' marks one that includes 0"
+                  + (", or, with several seeds, one that not every seed's own interval shows." if seeds else "."), ""]
+        if seeds:
+            lines += ["| from | to | score | lost [95 % interval] | lost per seed | over seeds [interval] | part that differs |",
+                      "|---|---|---|---|---|---|---|"]
+            lines += [f"| {r['from']} | {r['to']} | {_pct(r['score_from'])} -> {_pct(r['score_to'])} | {_loss_cell(r)} | "
+                      + (" / ".join(_pct(v) for v in r["lost_by_seed"].values()) if "lost_by_seed" in r
+                         else f"seed {seeds['seeds'][0]} only")
+                      + " | " + ("[" + ", ".join(_pct(v) for v in r["lost_ci_over_seeds"]) + "]" if "lost_ci_over_seeds" in r else "-")
+                      + f" | {r['part'] if r['lost'] > 0 else 'nothing lost'} |" for r in report["losses"]]
+        else:
+            lines += ["| from | to | score | lost [95 % interval] | part that differs |", "|---|---|---|---|---|"]
+            lines += [f"| {r['from']} | {r['to']} | {_pct(r['score_from'])} -> {_pct(r['score_to'])} | {_loss_cell(r)} | "
+                      f"{r['part'] if r['lost'] > 0 else 'nothing lost'} |" for r in report["losses"]]
     for param, values in report["siblings"].items():
-        if param == "policy.condition":
+        if param in ("policy.condition", "seed") and (param != "seed" or seeds):
             continue
         columns = ("same", "cross_x1", "cross_x1.5", "tracked")
         lines += ["", f"## Ablation over {param}", "", "| value | Same x1 | Cross x1 | Cross x1.5 | tracked |",

@@ -54,7 +54,7 @@ def results_table(summary: dict, profile: Profile) -> str:
         f"{n} rollouts per condition over {orders} test order(s)",
         "",
         "% of prompted sub-tasks completed in the prompted order (greedy in-order match): the mean over the "
-        "test orders, [95 % bootstrap interval over rollouts within each order].",
+        "test orders, [95 % bootstrap interval: prompts, then rollouts within each prompt, resampled within each order].",
         "",
     ]
     if profile.policy.condition == "z":

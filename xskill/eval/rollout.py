@@ -34,16 +34,20 @@ class SatSkill:
     records_z = True
 
     def __init__(self, sat: SkillAlignmentTransformer, prompt_z: np.ndarray):
-        self.sat = sat
+        self.sat = sat.eval()
         self.prompt_z = prompt_z
-        self.tokens: torch.Tensor | None = None
+        self.demo: torch.Tensor | None = None
 
+    @torch.no_grad()
     def start(self, rng: np.random.Generator) -> None:
-        """One draw of the prompt's skill tokens per rollout, in time order."""
-        self.tokens = torch.from_numpy(sample_skill_tokens(self.prompt_z, self.sat.params.tokens, rng)).float()[None]
+        """One draw of the prompt's skill tokens per rollout, in time order, encoded once (with
+        sat.layout cross, each call then only reads it)."""
+        tokens = torch.from_numpy(sample_skill_tokens(self.prompt_z, self.sat.params.tokens, rng)).float()[None]
+        self.demo = self.sat.encode_demos(tokens)
 
+    @torch.no_grad()
     def __call__(self, obs: dict[str, torch.Tensor], completed: Sequence[str]) -> torch.Tensor:
-        return self.sat.predict(obs, self.tokens)
+        return self.sat.read(obs, self.demo)
 
 
 class TaskSkill:
@@ -167,39 +171,65 @@ def rollout(
 ) -> tuple[list[str], RolloutRecord]:
     """Returns the sub-tasks completed, in order, and the recorded trajectory (z_pred only when the
     skill source predicts a z)."""
-    rng = np.random.default_rng(seed)
-    generator = torch.Generator().manual_seed(seed)
-    obs, info = env.reset(seed=seed)
+    return rollouts([env], policy, [skill], obs_spec, [seed], max_steps)[0]
+
+
+@torch.no_grad()
+def rollouts(
+    envs: Sequence[KitchenEnv],
+    policy: SkillConditionedDiffusionPolicy,
+    skills: Sequence[SkillSource],
+    obs_spec: ObservationSpec,
+    seeds: Sequence[int],
+    max_steps: int,
+) -> list[tuple[list[str], RolloutRecord]]:
+    """Rollout i runs env i with skill source i and seed i; all of them side by side, step for step,
+    so that each replanning is one batched policy call. Each rollout draws its own noise from its
+    own seed, so its actions are those it gets alone (up to float rounding of the batched call)."""
+    count = len(envs)
+    rngs = [np.random.default_rng(seed) for seed in seeds]
+    generators = [torch.Generator().manual_seed(seed) for seed in seeds]
+    obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds, strict=True)]
     obs_horizon = policy.params.obs_horizon
-    history = deque([policy_observation(obs, obs_spec)] * obs_horizon, maxlen=obs_horizon)
-    skill.start(rng)
-    record = RolloutRecord()
-    completed: list[str] = []
-    ensemble = TemporalEnsemble(policy.params.ensemble_decay) if policy.params.execution == "ensemble" else None
+    histories = [deque([policy_observation(o, obs_spec)] * obs_horizon, maxlen=obs_horizon) for o in obs]
+    for skill, rng in zip(skills, rngs, strict=True):
+        skill.start(rng)
+    records = [RolloutRecord() for _ in range(count)]
+    completed: list[list[str]] = [[] for _ in range(count)]
+    ensembles = [TemporalEnsemble(policy.params.ensemble_decay) if policy.params.execution == "ensemble" else None
+                 for _ in range(count)]
     step = 0
     while step < max_steps:
-        stacked = _stack(history)
-        z = skill({k: v[:, -1] for k, v in stacked.items()}, completed)
-        if ensemble is None:
-            chunk = policy.predict_action(stacked, z, generator=generator)[0].numpy()
+        stacked = [_stack(h) for h in histories]
+        z = torch.cat([skill({k: v[:, -1] for k, v in st.items()}, done)
+                       for skill, st, done in zip(skills, stacked, completed, strict=True)])
+        batch = {k: torch.cat([st[k] for st in stacked]) for k in stacked[0]}
+        if ensembles[0] is None:
+            chunks = policy.predict_action(batch, z, generator=generators).numpy()
         else:
-            plan = policy.predict_action(stacked, z, generator=generator, horizon=policy.future_steps)[0].numpy()
-            chunk = ensemble.action(step, plan)[None]
-        for action in chunk:
-            record.qpos.append(obs["qpos"])
-            record.action.append(action)
-            if skill.records_z:
-                record.z_pred.append(z[0].numpy())
-            record.sim_state.append(env.get_sim_state())
-            obs, _, _, truncated, info = env.step(action)
-            history.append(policy_observation(obs, obs_spec))
+            plans = policy.predict_action(batch, z, generator=generators, horizon=policy.future_steps).numpy()
+            chunks = np.stack([e.action(step, plan)[None] for e, plan in zip(ensembles, plans, strict=True)])
+        ended = False
+        for offset in range(chunks.shape[1]):
+            for i, env in enumerate(envs):
+                record, action = records[i], chunks[i, offset]
+                record.qpos.append(obs[i]["qpos"])
+                record.action.append(action)
+                if skills[i].records_z:
+                    record.z_pred.append(z[i].numpy())
+                record.sim_state.append(env.get_sim_state())
+                obs[i], _, _, truncated, info = env.step(action)
+                histories[i].append(policy_observation(obs[i], obs_spec))
+                new = info["completed"][len(completed[i]):]
+                record.completion_steps += [step + 1] * len(new)
+                completed[i] = list(info["completed"])
+                ended = ended or truncated
             step += 1
-            new = info["completed"][len(completed):]
-            record.completion_steps += [step] * len(new)
-            completed = list(info["completed"])
-            if truncated or step >= max_steps:
+            if ended or step >= max_steps:
                 break
-    return completed, record
+        if ended:
+            break
+    return list(zip(completed, records, strict=True))
 
 
 STILL_WINDOW = 60  # steps over which an arm that has stopped moving is told from one still working
@@ -240,7 +270,7 @@ def prompt_skill(
 
 
 def rollout_scores(
-    env: KitchenEnv,
+    envs: Sequence[KitchenEnv],
     policy: SkillConditionedDiffusionPolicy,
     prompts: Sequence[tuple[Sequence[str], SkillSource]],
     obs_spec: ObservationSpec,
@@ -248,10 +278,10 @@ def rollout_scores(
     max_steps: int,
 ) -> dict[str, float]:
     """A closed-loop check: mean in-order score, full-sequence success and per-sub-task completion
-    (done_<task>) over one rollout per seed; rollout r follows prompt r mod len(prompts), each
-    prompt being its order and its skill source."""
+    (done_<task>) over one rollout per seed, side by side (one env each); rollout r follows prompt
+    r mod len(prompts), each prompt being its order and a factory of its skill source."""
     ordered = [prompts[r % len(prompts)] for r in range(len(seeds))]
-    done = [rollout(env, policy, skill, obs_spec, seed, max_steps)[0] for (_, skill), seed in zip(ordered, seeds, strict=True)]
-    summary = summarise_rollouts([list(prompted) for prompted, _ in ordered], done)
+    done = rollouts(envs[: len(seeds)], policy, [make() for _, make in ordered], obs_spec, seeds, max_steps)
+    summary = summarise_rollouts([list(prompted) for prompted, _ in ordered], [completed for completed, _ in done])
     return {"score": summary["score"], "full_success": summary["full_success"]} | {
         f"done_{t}": v for t, v in summary["per_task"].items()}

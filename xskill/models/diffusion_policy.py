@@ -140,18 +140,24 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         self,
         obs: Mapping[str, torch.Tensor],
         z: torch.Tensor,
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | Sequence[torch.Generator] | None = None,
         inference_steps: int | None = None,
         horizon: int | None = None,
     ) -> torch.Tensor:
         """obs (B, To, ...), z (B, D) -> (B, horizon, A) unnormalised actions from the current step.
+
+        generator: one for the batch, or one per row (B of them), so that a row's noise, and so its
+        actions, do not depend on the rows beside it.
 
         inference_steps: DDIM steps, the profile's `inference_steps` unless given (latency trade-off).
         horizon: how many actions, `action_horizon` unless given (at most `future_steps`).
         """
         cond = self.condition(obs, z)
         shape = (cond.shape[0], self.params.pred_horizon, self.action_dim)
-        sample = torch.randn(shape, generator=generator, device=cond.device)
+        if isinstance(generator, Sequence):
+            sample = torch.stack([torch.randn(shape[1:], generator=g, device=cond.device) for g in generator])
+        else:
+            sample = torch.randn(shape, generator=generator, device=cond.device)
         self.inference_scheduler.set_timesteps(
             inference_steps or self.params.inference_steps, device=cond.device
         )

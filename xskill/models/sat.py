@@ -2,9 +2,15 @@
 
 Input: the robot's current observation and `tokens` skill vectors sampled (in time order) from a
 demonstration's z list: the robot demo itself in training, a human prompt video at test time.
-Tokens: [representation, state, skill_1 .. skill_n], each with a learned position, so the
-transformer sees where in the demonstration every skill comes from and where the robot is. The
-representation token's output goes through an MLP to the predicted z.
+Learned positions tell where in the demonstration every skill comes from.
+
+Two layouts (`sat.layout`):
+- joint (the paper's): [representation, state, skill_1 .. skill_n] through one transformer, each
+  token with a learned position; the representation token's output goes through an MLP to z. The
+  whole transformer runs over the demo's tokens again for every state.
+- cross: the demo's tokens (with positions) through the transformer once per demo; the state is
+  one query that reads them by cross-attention in `layers` blocks, then the same MLP head. A demo
+  is encoded once per rollout, and once per batch for all its states in training.
 
 The token width is the skill size D (the authors' code uses one width, 256, for both).
 """
@@ -17,6 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from xskill.config import SatParams
 from xskill.models.obs_encoder import make_obs_encoder
@@ -45,6 +52,35 @@ def sample_skill_tokens(z_list: np.ndarray, n: int, rng: np.random.Generator) ->
     return z_list[sample_skill_indices(len(z_list), n, rng)]
 
 
+class DemoReader(nn.Module):
+    """One block of the `cross` layout: the state query attends to the encoded demonstration, then
+    a feed-forward layer. The demonstration's keys and values are projected once per demo and
+    gathered per state, so a demo shared by many states of a batch costs one projection."""
+
+    def __init__(self, width: int, heads: int, ff: int):
+        super().__init__()
+        self.heads = heads
+        self.query_norm = nn.LayerNorm(width)
+        self.query = nn.Linear(width, width)
+        self.key_value = nn.Linear(width, 2 * width)
+        self.out = nn.Linear(width, width)
+        self.ff_norm = nn.LayerNorm(width)
+        self.ff = nn.Sequential(nn.Linear(width, ff), nn.GELU(), nn.Linear(ff, width))
+
+    def forward(self, x: torch.Tensor, demos: torch.Tensor, demo_index: torch.Tensor) -> torch.Tensor:
+        """x (B, 1, W) state queries, demos (U, n, W) encoded demos, demo_index (B,) -> (B, 1, W)."""
+        batch, width = x.shape[0], x.shape[-1]
+        keys, values = self.key_value(demos)[demo_index].chunk(2, dim=-1)
+        q = self.query(self.query_norm(x))
+
+        def split(t: torch.Tensor) -> torch.Tensor:  # (B, L, W) -> (B, heads, L, W / heads)
+            return t.reshape(batch, -1, self.heads, width // self.heads).transpose(1, 2)
+
+        read = F.scaled_dot_product_attention(split(q), split(keys), split(values))
+        x = x + self.out(read.transpose(1, 2).reshape(batch, -1, width))
+        return x + self.ff(self.ff_norm(x))
+
+
 class SkillAlignmentTransformer(nn.Module):
     def __init__(
         self,
@@ -66,12 +102,16 @@ class SkillAlignmentTransformer(nn.Module):
         self.obs_encoder = make_obs_encoder(obs_kind, self.obs_shapes, feature_dim)
         self.state_projection = nn.Linear(self.obs_encoder.out_dim, width)
         self.skill_projection = nn.Linear(z_dim, width)
-        self.representation_token = nn.Parameter(torch.randn(1, 1, width) * POSITION_INIT_STD)
-        self.positions = nn.Parameter(torch.randn(1, 2 + params.tokens, width) * POSITION_INIT_STD)
         layer = nn.TransformerEncoderLayer(
             width, params.heads, params.ff, dropout=0.0, activation="gelu", batch_first=True, norm_first=True
         )
         self.transformer = nn.TransformerEncoder(layer, params.layers, enable_nested_tensor=False)
+        if params.layout == "joint":
+            self.representation_token = nn.Parameter(torch.randn(1, 1, width) * POSITION_INIT_STD)
+            self.positions = nn.Parameter(torch.randn(1, 2 + params.tokens, width) * POSITION_INIT_STD)
+        else:
+            self.positions = nn.Parameter(torch.randn(1, params.tokens, width) * POSITION_INIT_STD)
+            self.readers = nn.ModuleList(DemoReader(width, params.heads, params.ff) for _ in range(params.layers))
         self.head = nn.Sequential(
             nn.LayerNorm(width), nn.Linear(width, width), nn.GELU(), nn.Linear(width, z_dim)
         )
@@ -92,28 +132,44 @@ class SkillAlignmentTransformer(nn.Module):
         params = SatParams(**config["params"])
         return cls(config["obs_kind"], shapes, config["z_dim"], params, config["feature_dim"])
 
-    def forward(self, obs: Mapping[str, torch.Tensor], skill_tokens: torch.Tensor) -> torch.Tensor:
-        """obs: (B, ...) per key at the current step; skill_tokens (B, tokens, D) -> predicted z (B, D)."""
+    def encode_demos(self, skill_tokens: torch.Tensor) -> torch.Tensor:
+        """(U, tokens, D) skill tokens of U demonstrations -> (U, tokens, W), what `read` attends to.
+        joint: the projected tokens (the transformer runs per state); cross: the encoded demos."""
         if skill_tokens.shape[1] != self.params.tokens:
             raise ValueError(f"expected {self.params.tokens} skill tokens, got {skill_tokens.shape[1]}")
-        state = self.obs_encoder({k: v.unsqueeze(1) for k, v in obs.items()}).squeeze(1)
-        batch = skill_tokens.shape[0]
-        tokens = torch.cat(
-            [
-                self.representation_token.expand(batch, -1, -1),
-                self.state_projection(state).unsqueeze(1),
-                self.skill_projection(skill_tokens.float()),
-            ],
-            dim=1,
-        )
-        out = self.transformer(tokens + self.positions)
-        return self.head(out[:, 0])
+        projected = self.skill_projection(skill_tokens.float())
+        if self.params.layout == "joint":
+            return projected
+        return self.transformer(projected + self.positions)
+
+    def read(self, obs: Mapping[str, torch.Tensor], demos: torch.Tensor,
+             demo_index: torch.Tensor | None = None) -> torch.Tensor:
+        """obs: (B, ...) per key at the current step; demos: `encode_demos` output (U, tokens, W);
+        demo_index (B,): the demo row each state reads (None: row b for state b) -> predicted z (B, D)."""
+        state = self.state_projection(self.obs_encoder({k: v.unsqueeze(1) for k, v in obs.items()}).squeeze(1))
+        batch = state.shape[0]
+        if demo_index is None:
+            demo_index = torch.arange(batch, device=state.device)
+        if self.params.layout == "joint":
+            tokens = torch.cat(
+                [self.representation_token.expand(batch, -1, -1), state.unsqueeze(1), demos[demo_index]], dim=1)
+            return self.head(self.transformer(tokens + self.positions)[:, 0])
+        x = state.unsqueeze(1)
+        for reader in self.readers:
+            x = reader(x, demos, demo_index)
+        return self.head(x[:, 0])
+
+    def forward(self, obs: Mapping[str, torch.Tensor], skill_tokens: torch.Tensor,
+                demo_index: torch.Tensor | None = None) -> torch.Tensor:
+        """obs: (B, ...) per key; skill_tokens (U, tokens, D); demo_index as in `read` -> (B, D)."""
+        return self.read(obs, self.encode_demos(skill_tokens), demo_index)
 
     @torch.no_grad()
-    def predict(self, obs: Mapping[str, torch.Tensor], z_prompt_tokens: torch.Tensor) -> torch.Tensor:
-        """Inference: tokens from `sample_skill_tokens(prompt_z, params.tokens, rng)`, batched (B, n, D)."""
+    def predict(self, obs: Mapping[str, torch.Tensor], z_prompt_tokens: torch.Tensor,
+                demo_index: torch.Tensor | None = None) -> torch.Tensor:
+        """Inference: tokens from `sample_skill_tokens(prompt_z, params.tokens, rng)`, batched (U, n, D)."""
         was_training = self.training
         self.eval()
-        z = self(obs, z_prompt_tokens)
+        z = self(obs, z_prompt_tokens, demo_index)
         self.train(was_training)
         return z

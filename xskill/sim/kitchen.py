@@ -89,6 +89,27 @@ def load_kitchen_model() -> mujoco.MjModel:
     return load_kitchen_spec().compile()
 
 
+RENDER_MESH_CELL = 0.008  # m: the arm's visual meshes simplified to this (134k -> 24k triangles)
+
+
+def load_render_model() -> mujoco.MjModel:
+    """The kitchen as the camera renders it: the shipped model with the arm's visual meshes
+    simplified by vertex clustering (sim/meshes.py). Rendering a frame takes about a third less
+    time on the software renderer, and a 128 px frame changes by 0.5 / 255 on average. Only for
+    rendering stored states: the physics runs on load_env_model's meshes."""
+    from xskill.sim.meshes import cluster_vertices, read_stl
+
+    spec = load_kitchen_spec()
+    mesh_dir = kitchen_assets_dir() / spec.meshdir
+    for mesh in spec.meshes:
+        if mesh.name.endswith("_viz") and mesh.name.startswith(("link", "hand")):
+            vertices, faces = cluster_vertices(*read_stl(mesh_dir / mesh.file), RENDER_MESH_CELL)
+            mesh.file = ""
+            mesh.uservert = vertices.astype(np.float32).ravel()
+            mesh.userface = faces.astype(np.int32).ravel()
+    return spec.compile()
+
+
 def robot_bodies(spec: mujoco.MjSpec) -> list[mujoco.MjsBody]:
     """Every body of the robot: its pedestal (the unnamed parent of panda0_link0), then the arm."""
     mount = spec.body(ROBOT_ROOT_BODY).parent
@@ -181,7 +202,7 @@ class KitchenEnv(gymnasium.Env):
         if render_size is not None:
             from xskill.sim.render import SceneRenderer
 
-            self._renderer = SceneRenderer(self.model, render_size)
+            self._renderer = SceneRenderer(load_render_model(), render_size)
         self._ee_site = self.model.site(END_EFFECTOR_SITE).id
         self._ctrl_low, self._ctrl_high = self.model.actuator_ctrlrange.T.copy()
         self._max_step_change = JOINT_VELOCITY_LIMITS * CONTROL_TIMESTEP
@@ -252,7 +273,7 @@ class KitchenEnv(gymnasium.Env):
     def render(self):
         if self._renderer is None:
             raise RuntimeError("create KitchenEnv(render_size=...) to render")
-        return self._renderer.render(self.data)
+        return self._renderer.render_state(self.get_sim_state())
 
     def close(self):
         if self._renderer is not None:
@@ -281,7 +302,7 @@ class KitchenEnv(gymnasium.Env):
             "object_qpos": object_qpos,
         }
         if self._renderer is not None:
-            obs["image"] = self._renderer.render(self.data)
+            obs["image"] = self._renderer.render_state(self.get_sim_state())
         return obs
 
     def _info(self) -> dict[str, Any]:

@@ -56,14 +56,18 @@ class SceneRenderer:
         self._renderer.update_scene(data, self.camera)
         return self._renderer.render(out=out)
 
+    def render_state(self, state: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """The frame of one sim state (qpos ++ qvel [++ act]), set on this renderer's own data."""
+        set_sim_state(self.model, self._data, state)
+        mujoco.mj_forward(self.model, self._data)
+        return self.render(self._data, out=out)
+
     def render_states(self, states: np.ndarray) -> np.ndarray:
-        """Frames (T, H, W, 3) uint8 of sim states (T, S) (qpos ++ qvel [++ act]), each set with mj_forward."""
+        """Frames (T, H, W, 3) uint8 of sim states (T, S)."""
         states = np.asarray(states, dtype=np.float64)
         frames = np.empty((len(states), self.size, self.size, 3), np.uint8)
         for frame, state in zip(frames, states, strict=True):
-            set_sim_state(self.model, self._data, state)
-            mujoco.mj_forward(self.model, self._data)
-            self.render(self._data, out=frame)
+            self.render_state(state, out=frame)
         return frames
 
     def close(self) -> None:

@@ -75,7 +75,7 @@ def _renderer(profile: Profile) -> SceneRenderer:
     """One renderer per worker process (a GL context is costly to create)."""
     key = (profile.sim.render_size, profile.sim.camera)
     if key not in _RENDERERS:
-        _RENDERERS[key] = SceneRenderer(kitchen.load_kitchen_model(), profile.sim.render_size, profile.sim.camera)
+        _RENDERERS[key] = SceneRenderer(kitchen.load_render_model(), profile.sim.render_size, profile.sim.camera)
     return _RENDERERS[key]
 
 

@@ -16,7 +16,8 @@ conditions follow the policy's `policy.condition`:
 
 `xskill ablate policy.condition z task none` puts the three side by side. Score: prompted
 sub-tasks completed in the prompted order (greedy) / number of sub-tasks, pooled as the mean over
-the test orders, with a 95 % bootstrap interval over rollouts within each order (eval/metrics.py).
+the test orders, with a 95 % bootstrap interval: within each order the prompts, then the rollouts
+within each prompt, resampled (eval/metrics.py).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from xskill.data.sources import ArrayFrameSource
 from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.eval.metrics import in_order_completed, pooled_summary
 from xskill.eval.results import results_table
-from xskill.eval.rollout import ObservationSpec, prompt_skill, rollout
+from xskill.eval.rollout import ObservationSpec, prompt_skill, rollouts
 from xskill.io.episode_store import EpisodeStore
 from xskill.stages.inputs import (
     augmented_stores,
@@ -51,14 +52,16 @@ from xskill.train.skill_discovery import embed_source, load_skill_model
 
 @dataclass(frozen=True)
 class RolloutJob:
+    """Rollouts of one prompt and condition, one per seed, run side by side in one worker."""
+
     condition: str
     prompt_id: str
     prompt_embodiment: str
     prompted: tuple[str, ...]
-    seed: int
+    seeds: tuple[int, ...]
     prompt_z: np.ndarray | None  # the prompt's skill list (condition z only)
     prompt_obs: dict | None  # the robot prompt's low-dim observations ('tracked' only)
-    record_frames: bool
+    record_frames: int  # the first this many seeds' rollouts are rendered for the viewer
     models: tuple[Path, Path]  # policy, SAT
     profile: Profile
 
@@ -73,9 +76,9 @@ _MODELS: dict[tuple, tuple] = {}
 _ENVS: dict[tuple, object] = {}
 
 
-def run_rollout(job: RolloutJob) -> dict:
-    """One rollout in a worker; models and the env are loaded once per worker process."""
-    from xskill.sim.kitchen import KitchenEnv
+def run_rollouts(job: RolloutJob) -> list[dict]:
+    """A job's rollouts in a worker; models and envs are loaded once per worker process."""
+    from xskill.sim.kitchen import KitchenEnv, load_render_model
     from xskill.sim.render import SceneRenderer
 
     if job.models not in _MODELS:
@@ -84,36 +87,40 @@ def run_rollout(job: RolloutJob) -> dict:
     profile = job.profile
     image_obs = profile.policy.obs == "image+proprio"
     env_key = (profile.sim.render_size if image_obs else None, profile.sim.init_noise, profile.eval.obs_noise)
-    if env_key not in _ENVS:
-        _ENVS[env_key] = KitchenEnv(render_size=env_key[0], init_noise=env_key[1], obs_noise=env_key[2],
-                                    max_steps=profile.eval.max_steps)
+    envs = _ENVS.setdefault(env_key, [])
+    while len(envs) < len(job.seeds):
+        envs.append(KitchenEnv(render_size=env_key[0], init_noise=env_key[1], obs_noise=env_key[2],
+                               max_steps=profile.eval.max_steps))
     spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
-    completed, record = rollout(_ENVS[env_key], policy, prompt_skill(policy, job.prompted, job.prompt_z, job.prompt_obs, sat), spec, job.seed,
-                                profile.eval.max_steps)
-    arrays = {
-        "qpos": np.asarray(record.qpos, np.float32),
-        "action": np.asarray(record.action, np.float32),
-        "sim_state": np.asarray(record.sim_state),
-    }
-    if job.prompt_z is not None:  # the predicted z beside the prompt's, stretched to the rollout's length
-        steps = len(arrays["action"])
-        reference = job.prompt_z[np.minimum(np.arange(steps) * len(job.prompt_z) // steps, len(job.prompt_z) - 1)]
-        arrays["z_pred"] = np.asarray(record.z_pred, np.float32)
-        arrays["z_prompt"] = reference.astype(np.float32)
-    frames = None
-    if job.record_frames:
-        key = ("render", profile.sim.render_size)
-        if key not in _ENVS:
-            _ENVS[key] = SceneRenderer(_ENVS[env_key].model, profile.sim.render_size, profile.sim.camera)
-        frames = _ENVS[key].render_states(arrays["sim_state"])
-    matched = in_order_completed(job.prompted, completed)
-    row = {
-        "condition": job.condition, "prompt_id": job.prompt_id, "prompt_embodiment": job.prompt_embodiment,
-        "seed": job.seed, "prompted": list(job.prompted), "completed": completed,
-        "completion_steps": record.completion_steps, "score": matched / len(job.prompted),
-        "full_success": matched == len(job.prompted),
-    }
-    return {"row": row, "arrays": arrays, "frames": frames}
+    skills = [prompt_skill(policy, job.prompted, job.prompt_z, job.prompt_obs, sat) for _ in job.seeds]
+    done = rollouts(envs[: len(job.seeds)], policy, skills, spec, job.seeds, profile.eval.max_steps)
+    results = []
+    for r, (seed, (completed, record)) in enumerate(zip(job.seeds, done, strict=True)):
+        arrays = {
+            "qpos": np.asarray(record.qpos, np.float32),
+            "action": np.asarray(record.action, np.float32),
+            "sim_state": np.asarray(record.sim_state),
+        }
+        if job.prompt_z is not None:  # the predicted z beside the prompt's, stretched to the rollout's length
+            steps = len(arrays["action"])
+            reference = job.prompt_z[np.minimum(np.arange(steps) * len(job.prompt_z) // steps, len(job.prompt_z) - 1)]
+            arrays["z_pred"] = np.asarray(record.z_pred, np.float32)
+            arrays["z_prompt"] = reference.astype(np.float32)
+        frames = None
+        if r < job.record_frames:
+            key = ("render", profile.sim.render_size)
+            if key not in _ENVS:
+                _ENVS[key] = SceneRenderer(load_render_model(), profile.sim.render_size, profile.sim.camera)
+            frames = _ENVS[key].render_states(arrays["sim_state"])
+        matched = in_order_completed(job.prompted, completed)
+        row = {
+            "condition": job.condition, "prompt_id": job.prompt_id, "prompt_embodiment": job.prompt_embodiment,
+            "seed": seed, "prompted": list(job.prompted), "completed": completed,
+            "completion_steps": record.completion_steps, "score": matched / len(job.prompted),
+            "full_success": matched == len(job.prompted),
+        }
+        results.append({"row": row, "arrays": arrays, "frames": frames})
+    return results
 
 
 def prompt_skills(ctx: StageContext) -> list[dict]:
@@ -152,18 +159,22 @@ def prompt_skills(ctx: StageContext) -> list[dict]:
 
 
 def plan_jobs(ctx: StageContext, prompts: list[dict]) -> list[RolloutJob]:
+    """Per prompt and condition, its seeds in groups of eval.batch; only the first prompt's first
+    eval.record_frames rollouts of each condition are rendered for the viewer."""
     profile = ctx.profile
     models = (ctx.upstream("policy-train") / "policy.pt", ctx.upstream("sat-train") / "sat.pt")
+    seeds = [profile.eval.seed + r for r in range(profile.eval.rollouts)]
     jobs = []
-    for prompt in prompts:
+    for p, prompt in enumerate(prompts):
         for condition in condition_names(profile):
-            for r in range(profile.eval.rollouts):
+            for start in range(0, len(seeds), profile.eval.batch):
                 jobs.append(RolloutJob(
                     condition=condition, prompt_id=prompt["id"],
                     prompt_embodiment="human" if condition.startswith("cross") else "robot",
-                    prompted=prompt["tasks"], seed=profile.eval.seed + r, prompt_z=prompt.get(condition),
-                    prompt_obs=prompt.get(f"{condition}_obs"),
-                    record_frames=r < profile.eval.record_frames, models=models, profile=profile,
+                    prompted=prompt["tasks"], seeds=tuple(seeds[start : start + profile.eval.batch]),
+                    prompt_z=prompt.get(condition), prompt_obs=prompt.get(f"{condition}_obs"),
+                    record_frames=max(profile.eval.record_frames - start, 0) if p == 0 else 0,
+                    models=models, profile=profile,
                 ))
     return jobs
 
@@ -173,22 +184,24 @@ def run(ctx: StageContext) -> dict:
     jobs = plan_jobs(ctx, prompt_skills(ctx))
     rows = []
     store = frames_store = None
-    for job, result in ctx.executor.map(run_rollout, jobs, desc="evaluate rollouts"):
-        if isinstance(result, BaseException):
-            raise StageFailed(f"evaluate: rollout {job.condition}/{job.prompt_id}/seed {job.seed} failed: {result!r}") from result
-        arrays, row = result["arrays"], result["row"]
-        if store is None:
-            features = {k: (v.shape[1:], str(v.dtype)) for k, v in arrays.items()}
-            store = EpisodeStore.create(ctx.out / "rollouts.zarr", features, fps=12.5)
-        row["rollout_id"] = len(rows)
-        row["index"] = store.add_episode(arrays)
-        row["frames_index"] = -1
-        if result["frames"] is not None:
-            if frames_store is None:
-                frames_store = EpisodeStore.create(ctx.out / "rollout_frames.zarr",
-                                                   {"image": (result["frames"].shape[1:], "uint8")}, fps=12.5)
-            row["frames_index"] = frames_store.add_episode({"image": result["frames"]})
-        rows.append(row)
+    for job, group in ctx.executor.map(run_rollouts, jobs, desc="evaluate rollout groups"):
+        if isinstance(group, BaseException):
+            raise StageFailed(f"evaluate: rollouts {job.condition}/{job.prompt_id}/seeds {job.seeds[0]}-{job.seeds[-1]} "
+                              f"failed: {group!r}") from group
+        for result in group:
+            arrays, row = result["arrays"], result["row"]
+            if store is None:
+                features = {k: (v.shape[1:], str(v.dtype)) for k, v in arrays.items()}
+                store = EpisodeStore.create(ctx.out / "rollouts.zarr", features, fps=12.5)
+            row["rollout_id"] = len(rows)
+            row["index"] = store.add_episode(arrays)
+            row["frames_index"] = -1
+            if result["frames"] is not None:
+                if frames_store is None:
+                    frames_store = EpisodeStore.create(ctx.out / "rollout_frames.zarr",
+                                                       {"image": (result["frames"].shape[1:], "uint8")}, fps=12.5)
+                row["frames_index"] = frames_store.add_episode({"image": result["frames"]})
+            rows.append(row)
     store.close()
     if frames_store is not None:
         frames_store.close()

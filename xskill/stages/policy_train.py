@@ -6,7 +6,8 @@ inside the checkpoint. With `policy.eval_every`, closed-loop rollouts of the val
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -49,19 +50,20 @@ class ClosedLoopCheck:
 
     profile: Profile
     prompts: list[tuple[list[str], dict]]  # per validation prompt: its order and its episode
-    _env: object = None
+    _envs: list = field(default_factory=list)
 
     def __call__(self, policy) -> dict[str, float]:
         from xskill.sim.kitchen import KitchenEnv
 
         profile = self.profile
-        if self._env is None:
-            self._env = KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
-                                   max_steps=profile.eval.max_steps)
-        prompts = [(order, prompt_skill(policy, order, episode["z"], episode["obs"])) for order, episode in self.prompts]
-        spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
         seeds = [profile.seed + r for r in range(profile.policy.eval_rollouts)]
-        return rollout_scores(self._env, policy, prompts, spec, seeds, profile.eval.max_steps)
+        while len(self._envs) < len(seeds):  # the rollouts run side by side, one env each
+            self._envs.append(KitchenEnv(render_size=None, init_noise=profile.sim.init_noise,
+                                         obs_noise=profile.eval.obs_noise, max_steps=profile.eval.max_steps))
+        prompts = [(order, functools.partial(prompt_skill, policy, order, episode["z"], episode["obs"]))
+                   for order, episode in self.prompts]
+        spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
+        return rollout_scores(self._envs, policy, prompts, spec, seeds, profile.eval.max_steps)
 
 
 def closed_loop_check(ctx: StageContext) -> ClosedLoopCheck:

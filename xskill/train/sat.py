@@ -10,7 +10,6 @@ split would measure memorisation. Checkpoint and resume work as in the policy lo
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -65,7 +64,13 @@ def train_sat(
     sat.obs_encoder.fit_normalizers(train_set.obs, params.obs_range_floor)
     sat.to(device).train()
     optimizer = torch.optim.Adam(sat.parameters(), lr=params.lr)
-    steps_per_epoch = math.ceil(len(train_set) / params.batch)
+
+    def epoch_batches(rng: np.random.Generator) -> list[np.ndarray]:
+        if params.demos_per_batch:
+            return train_set.demo_chunk_batches(params.batch, params.demos_per_batch, rng)
+        return shuffled_batches(len(train_set), params.batch, rng)
+
+    steps_per_epoch = len(epoch_batches(np.random.default_rng(0)))  # the count does not depend on the draw
     total_steps = params.epochs * steps_per_epoch
     noise_generator = torch.Generator(device).manual_seed(seed)
     checkpoint = TrainingCheckpoint(checkpoint_path, sat.config(), {
@@ -82,12 +87,12 @@ def train_sat(
     for epoch in range(step // steps_per_epoch, params.epochs):
         epoch_rng = np.random.default_rng([seed, epoch])
         skill_tokens = train_set.draw_skill_tokens(params.tokens, epoch_rng)
-        batches = shuffled_batches(len(train_set), params.batch, epoch_rng)
+        batches = epoch_batches(epoch_rng)
         for indices in batches[step - epoch * steps_per_epoch :]:  # skips what a resumed run already did
             batch = to_torch(train_set.batch(indices, skill_tokens), device)
             obs = add_observation_noise(batch["obs"], params.obs_noise, noise_generator)
             optimizer.zero_grad(set_to_none=True)
-            share_loss = functools.partial(sat_loss, sat, obs, batch["skill_tokens"], batch["z"])
+            share_loss = functools.partial(sat_loss, sat, obs, batch["skill_tokens"], batch["demo_index"], batch["z"])
             (loss,) = ranks.backward(ranks.mean_part(share_loss, len(indices)), len(indices), sat.parameters())
             optimizer.step()
             step += 1
@@ -108,9 +113,9 @@ def train_sat(
 
 
 def sat_loss(sat: SkillAlignmentTransformer, obs: dict[str, torch.Tensor], skill_tokens: torch.Tensor,
-             z: torch.Tensor, rows: slice) -> torch.Tensor:
+             demo_index: torch.Tensor, z: torch.Tensor, rows: slice) -> torch.Tensor:
     """MSE to the true z over some rows of a batch (a data-parallel rank's share; one process: all)."""
-    return F.mse_loss(sat({k: v[rows] for k, v in obs.items()}, skill_tokens[rows]), z[rows])
+    return F.mse_loss(sat({k: v[rows] for k, v in obs.items()}, skill_tokens, demo_index[rows]), z[rows])
 
 
 @torch.no_grad()
@@ -130,7 +135,7 @@ def evaluate_sat(
     for start in range(0, len(samples), EVAL_BATCH):
         indices = np.arange(start, min(start + EVAL_BATCH, len(samples)))
         batch = to_torch(samples.batch(indices, skill_tokens), device)
-        predictions.append(sat.predict(batch["obs"], batch["skill_tokens"]).cpu())
+        predictions.append(sat.predict(batch["obs"], batch["skill_tokens"], batch["demo_index"]).cpu())
     predicted = torch.cat(predictions)
     target = torch.from_numpy(samples.z)
     metrics = {

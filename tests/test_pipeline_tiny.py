@@ -187,6 +187,20 @@ def test_the_closed_loop_check_rolls_out_the_validation_orders(tiny_run):
     assert "never rolls out the test orders" in " ".join(lab.stdout.split())
 
 
+def test_the_sat_lab_trains_a_variant_and_rolls_out_the_validation_orders(tiny_run, tmp_path):
+    run, _ = tiny_run
+    lab = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "sat_lab.py"), "--lab", str(tmp_path), "train", "joint",
+                          "--run", str(run), "--set", "sat.layout=joint", "--set", "sat.epochs=1", "--rollouts", "1"],
+                         capture_output=True, text=True, timeout=600)
+    assert lab.returncode == 0, lab.stderr[-3000:]
+    row = json.loads((tmp_path / "results.jsonl").read_text())
+    assert row["layout"] == "joint" and 0.0 <= row["heldout_across"]["prototype_match"] <= 1.0
+    profile = load_profile("tiny")
+    validation = {">".join(o) for o in profile.collect.validation_orders}
+    assert set(row["validation"]) == {"same", "cross_x1", "cross_x1.5", "tracked"}
+    assert all(set(c["orders"]) == validation for c in row["validation"].values())  # never a test order
+
+
 def test_evaluate_on_ray_gives_the_same_rollouts(tiny_run):
     """The evaluate stage on a local Ray instance (engine.executor=ray): rollout for rollout what
     the local process pool gave, with the same seeds."""

@@ -123,17 +123,18 @@ def run_rollouts(job: RolloutJob) -> list[dict]:
     return results
 
 
-def prompt_skills(ctx: StageContext) -> list[dict]:
-    """Per prompt demonstration: its task order and the z lists each condition gives SAT."""
+def prompt_skills(ctx: StageContext, split: str = "prompt") -> list[dict]:
+    """Per prompt demonstration of a split (the test orders' 'prompt'; the labs: 'validation'): its
+    task order and the z lists each condition gives SAT."""
     profile = ctx.profile
     records = episodes_by_embodiment(ctx)
     stores = augmented_stores(ctx)
     z_stores = {e: EpisodeStore.open(ctx.upstream("skill-embed") / f"{e}.zarr") for e in stores}
     skill_model = load_skill_model(ctx.upstream("skill-embed") / "model.pt", torch.device("cpu"))
-    humans = {r.id: r for r in records["human"] if r.split == "prompt"}
+    humans = {r.id: r for r in records["human"] if r.split == split}
     robot_store = EpisodeStore.open(ctx.upstream("ingest") / "robot.zarr")
     prompts = []
-    for robot in (r for r in records["robot"] if r.split == "prompt"):
+    for robot in (r for r in records["robot"] if r.split == split):
         human = humans.get(robot.id)
         if human is None:
             raise StageFailed(f"evaluate: prompt {robot.id} has no video of the other embodiment")
@@ -154,15 +155,14 @@ def prompt_skills(ctx: StageContext) -> list[dict]:
                 z = embed_source(skill_model, source, profile.skill, profile.augment, torch.device("cpu"), "human")[0]
             entry[f"cross_x{speed:g}"] = z
     if not prompts:
-        raise StageFailed("evaluate: no prompt demonstrations (split 'prompt') in the episodes table")
+        raise StageFailed(f"evaluate: no prompt demonstrations (split '{split}') in the episodes table")
     return prompts
 
 
-def plan_jobs(ctx: StageContext, prompts: list[dict]) -> list[RolloutJob]:
+def plan_jobs(profile: Profile, prompts: list[dict], models: tuple[Path, Path]) -> list[RolloutJob]:
     """Per prompt and condition, its seeds in groups of eval.batch; only the first prompt's first
-    eval.record_frames rollouts of each condition are rendered for the viewer."""
-    profile = ctx.profile
-    models = (ctx.upstream("policy-train") / "policy.pt", ctx.upstream("sat-train") / "sat.pt")
+    eval.record_frames rollouts of each condition are rendered for the viewer. models: the policy's
+    and SAT's checkpoints."""
     seeds = [profile.eval.seed + r for r in range(profile.eval.rollouts)]
     jobs = []
     for p, prompt in enumerate(prompts):
@@ -181,7 +181,8 @@ def plan_jobs(ctx: StageContext, prompts: list[dict]) -> list[RolloutJob]:
 
 def run(ctx: StageContext) -> dict:
     profile = ctx.profile
-    jobs = plan_jobs(ctx, prompt_skills(ctx))
+    models = (ctx.upstream("policy-train") / "policy.pt", ctx.upstream("sat-train") / "sat.pt")
+    jobs = plan_jobs(profile, prompt_skills(ctx), models)
     rows = []
     store = frames_store = None
     for job, group in ctx.executor.map(run_rollouts, jobs, desc="evaluate rollout groups"):

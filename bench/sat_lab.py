@@ -1,0 +1,147 @@
+"""The SAT lab: the fast inner loop for the Skill Alignment Transformer, on a built run's cached z.
+
+    python bench/sat_lab.py train NAME --run runs/kitchen [--set sat.layout=joint ...] [--rollouts 20]
+    python bench/sat_lab.py table
+
+`train` trains SAT as sat-train does (the run's robot training episodes and their z, the profile's
+`sat` section with the overrides) and measures it three ways:
+
+- held-out: SAT's own held-out training episodes fed their own skill list (sat-train's metrics:
+  MSE, cosine, share of steps whose predicted z has the target's nearest prototype);
+- held-out across embodiments: the same episodes fed their sphere twin's skill list, against the
+  robot's own z. A diagnostic: it needs paired videos, which a lab's human videos are not;
+- closed loop on the validation orders: the run's policy prompted by each validation prompt,
+  same / cross at each speed / tracked, as evaluate does on the test orders. The lab never reads
+  the test orders.
+
+The run needs skill-embed (and policy-train for the rollouts; `--rollouts 0` skips them). Each
+result is one line of `results.jsonl` in the lab folder; `table` prints them as a markdown table.
+A second `train` with the same NAME and settings reuses the checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from xskill.config import load_profile  # noqa: E402
+from xskill.data.windows import SkillAlignmentSamples  # noqa: E402
+from xskill.engine.pipeline import StageContext  # noqa: E402
+from xskill.eval.metrics import pooled_summary  # noqa: E402
+from xskill.io.episode_store import EpisodeStore  # noqa: E402
+from xskill.stages.evaluate import plan_jobs, prompt_skills, run_rollouts  # noqa: E402
+from xskill.stages.inputs import augmented_stores, episodes_by_embodiment, robot_episodes, z_at_control_steps  # noqa: E402
+from xskill.train.sat import evaluate_sat, save_sat, split_episodes, train_sat  # noqa: E402
+from xskill.train.skill_discovery import load_skill_model  # noqa: E402
+
+DEFAULT_LAB = Path("runs/sat-lab")
+
+
+def twin_skill_lists(ctx: StageContext, robot_ids: list[str]) -> list[np.ndarray]:
+    """The sphere twin's z list of each robot episode, on the robot's control clock."""
+    humans = {r.id: r for r in episodes_by_embodiment(ctx)["human"]}
+    z_store = EpisodeStore.open(ctx.upstream("skill-embed") / "human.zarr")
+    human_store = augmented_stores(ctx)["human"]
+    lists = []
+    for episode_id in robot_ids:
+        twin = humans[episode_id]
+        source_index = human_store.get_episode(twin.index, ["source_index"])["source_index"]
+        lists.append(z_at_control_steps(z_store.get_episode(twin.index)["z"], source_index, twin.length))
+    return lists
+
+
+def closed_loop(ctx: StageContext, sat_path: Path, rollouts: int) -> dict:
+    """Per condition: the validation orders' pooled score with its interval and per order."""
+    profile = ctx.profile.model_copy(update={"eval": ctx.profile.eval.model_copy(
+        update={"rollouts": rollouts, "record_frames": 0})})
+    jobs = plan_jobs(profile, prompt_skills(ctx, split="validation"), (ctx.upstream("policy-train") / "policy.pt", sat_path))
+    rows = [result["row"] for job in jobs for result in run_rollouts(job)]
+    out = {}
+    for condition in dict.fromkeys(r["condition"] for r in rows):
+        summary = pooled_summary([r for r in rows if r["condition"] == condition])
+        out[condition] = {"score": round(summary["score"], 4), "ci": summary["ci"],
+                          "orders": {o: round(v["score"], 4) for o, v in summary["orders"].items()}}
+    return out
+
+
+def train(args) -> None:
+    profile = load_profile(args.run / "profile.yaml", args.set)
+    ctx = StageContext("sat-lab", profile, args.run, args.lab / "tmp", args.lab / "work", executor=None, console=None)
+    records, episodes = robot_episodes(ctx, profile.sat.obs)
+    prototypes = load_skill_model(args.run / "skill-embed" / "model.pt", torch.device("cpu")).prototypes.weight.detach().numpy()
+    workdir = args.lab / "train" / args.name
+    workdir.mkdir(parents=True, exist_ok=True)
+
+    def progress(step, total, row):
+        if step % 200 == 0 or step == total:
+            print(f"{args.name}: step {step}/{total} loss {row['loss']:.4f}", flush=True)
+
+    started = time.perf_counter()
+    sat, curve, heldout = train_sat(episodes, profile.sat, workdir, "cpu", profile.seed, progress, prototypes=prototypes)
+    train_s = time.perf_counter() - started
+    save_sat(workdir / "sat.pt", sat)
+    train_ids, held_ids = split_episodes(len(episodes), profile.sat.holdout_fraction, profile.seed)
+    held = SkillAlignmentSamples([episodes[i] for i in held_ids])
+    held.z_lists = twin_skill_lists(ctx, [records[i].id for i in held_ids])  # tokens from the sphere twin
+    train_mean = np.concatenate([episodes[i]["z"] for i in train_ids]).mean(axis=0)
+    across = evaluate_sat(sat, held, train_mean, profile.seed, prototypes)
+    row = {"name": args.name, "run": args.run.name, "set": args.set, "layout": profile.sat.layout,
+           "steps": int(curve.rows[-1]["step"]), "train_s": round(train_s), "threads": torch.get_num_threads(),
+           "heldout": {k: round(v, 4) for k, v in heldout.items()},
+           "heldout_across": {k: round(v, 4) for k, v in across.items()}}
+    if args.rollouts:
+        started = time.perf_counter()
+        row["validation"] = closed_loop(ctx, workdir / "sat.pt", args.rollouts)
+        row["rollouts"], row["rollout_s"] = args.rollouts, round(time.perf_counter() - started)
+    with open(args.lab / "results.jsonl", "a") as f:
+        f.write(json.dumps(row) + "\n")
+    print(json.dumps(row, indent=1), flush=True)
+
+
+def table(args) -> None:
+    rows = [json.loads(line) for line in (args.lab / "results.jsonl").read_text().splitlines() if line.strip()]
+    conditions = ("same", "cross_x1", "cross_x1.5", "tracked")
+    print("| name | run | settings (--set) | steps | train s | held-out cosine / prototype match | "
+          "across (sphere list): cosine / prototype match | " + " | ".join(f"validation {c}" for c in conditions) + " |")
+    print("|---|---|---|---|---|---|---|" + "---|" * len(conditions))
+    for row in rows:
+        own, across, closed = row["heldout"], row["heldout_across"], row.get("validation", {})
+        cells = [f"{100 * closed[c]['score']:.1f}" if c in closed else "-" for c in conditions]
+        print(f"| {row['name']} | {row['run']} | {' '.join(row['set']) or '-'} | {row['steps']} | {row['train_s']} | "
+              f"{own['cosine']:.3f} / {own.get('prototype_match', float('nan')):.3f} | "
+              f"{across['cosine']:.3f} / {across.get('prototype_match', float('nan')):.3f} | " + " | ".join(cells) + " |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--lab", type=Path, default=DEFAULT_LAB, help="the lab's folder (checkpoints, results)")
+    commands = parser.add_subparsers(dest="command", required=True)
+    trainer = commands.add_parser("train", help="train a SAT variant on a run's z and measure it",
+                                  description="Train a SAT variant on a built run's z; measure it on held-out training "
+                                  "episodes and in closed loop on the validation orders. The lab never rolls out the "
+                                  "test orders: `xskill evaluate` does.")
+    trainer.add_argument("name", help="names the checkpoint folder and the results row")
+    trainer.add_argument("--run", type=Path, required=True, help="a run folder built through skill-embed (and policy-train)")
+    trainer.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a profile override (repeatable)")
+    trainer.add_argument("--rollouts", type=int, default=20, help="rollouts per validation prompt and condition (0: none)")
+    trainer.add_argument("--threads", type=int, default=1, help="torch threads")
+    commands.add_parser("table", help="print results.jsonl as a markdown table")
+    args = parser.parse_args()
+    args.lab.mkdir(parents=True, exist_ok=True)
+    if args.command == "train":
+        torch.set_num_threads(args.threads)
+        train(args)
+    else:
+        table(args)
+
+
+if __name__ == "__main__":
+    main()

@@ -8,7 +8,7 @@
   real-time budget: a chunk of 8 actions at 12.5 Hz must be ready within 0.64 s. Also one call
   for many parallel rollouts (evaluation runs them batched).
 - Training: samples/s of the real training loops (`train_policy`, `train_sat` at full size: 16
-  layers, 100 tokens, width 256), timed between the first and last step reported to `progress`,
+  layers, 100 tokens, width 256; and at `kitchen`'s 2 layers in both `sat.layout`s), timed between the first and last step reported to `progress`,
   so loader, optimizer, EMA and all are included; the first step (warm-up) is excluded.
 - Loader: windows/s of the batch gather alone (indices -> tensors), which must be at least 3x what
   training consumes so training never waits on data.
@@ -91,9 +91,10 @@ def policy_training(kind: str, batch: int, steps: int, device: torch.device) -> 
     return loop_samples_per_s(lambda wd, cb: train_policy(data, params, wd, device, 0, cb), batch, steps)
 
 
-def sat_training(batch: int, steps: int, device: torch.device) -> float:
-    params = SatParams(batch=batch, epochs=1, checkpoint_every=10**9, holdout_fraction=0.0)
-    data = episodes(2, batch * steps // 2, "state")
+def sat_training(batch: int, steps: int, device: torch.device, **settings) -> float:
+    """settings: SatParams fields (layout, layers, demos_per_batch, ...); 32 demos of the steps' frames."""
+    params = SatParams(batch=batch, epochs=1, checkpoint_every=10**9, holdout_fraction=0.0, **settings)
+    data = episodes(32, max(batch * steps // 32, 16), "state")
     return loop_samples_per_s(lambda wd, cb: train_sat(data, params, wd, device, 0, cb), batch, steps)
 
 
@@ -174,6 +175,18 @@ def main() -> None:
             64,
             lambda: sat_training(64, args.train_steps + 1, device),
             lambda: sat_loader(64, device),
+        ),
+        (
+            "SAT kitchen, joint",  # the paper's layout at kitchen's size: 2 layers, batch 256
+            256,
+            lambda: sat_training(256, args.train_steps + 1, device, layers=2, layout="joint"),
+            lambda: sat_loader(256, device),
+        ),
+        (
+            "SAT kitchen, cross",  # kitchen's: each demo encoded once for 16 of its states
+            256,
+            lambda: sat_training(256, args.train_steps + 1, device, layers=2, layout="cross", demos_per_batch=16),
+            lambda: sat_loader(256, device),
         ),
     ]
     for name, batch, train, load in runs:

@@ -150,7 +150,16 @@ def train_from_ingest(base: Path, run_dir: Path, poison: bool) -> dict[str, dict
             reserved = {r.index for r in table if r.embodiment == embodiment and r.split != "train"}
             assert reserved
             poison_reserved_episodes(run_dir / "ingest" / f"{embodiment}.zarr", reserved)
-    pipeline.run(until="policy-train")
+    # One thread and deterministic kernels: summed gradients of gathered rows (SAT's demo index)
+    # are otherwise added in a thread-dependent order, and the bits would differ without a leak.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    torch.use_deterministic_algorithms(True)
+    try:
+        pipeline.run(until="policy-train")
+    finally:
+        torch.use_deterministic_algorithms(False)
+        torch.set_num_threads(threads)
     return {stage: torch.load(run_dir / stage / name, weights_only=True) for stage, name in TRAINED_WEIGHTS.items()}
 
 

@@ -107,7 +107,7 @@ def evaluate(policy, profile: Profile, orders: list[list[str]], rollouts: int) -
         started, done, stops = time.perf_counter(), [], []
         for r in range(rollouts):
             completed, record = rollout(env, policy, TaskSkill(policy, order), spec, profile.eval.seed + r,
-                                        profile.eval.max_steps)
+                                        profile.eval.max_steps, prompted=order)
             done.append(completed)
             stops.append(where_stopped(env, order, completed, record))
         summary = summarise_rollouts([order] * rollouts, done)

@@ -38,7 +38,13 @@ from xskill.engine.pipeline import StageContext  # noqa: E402
 from xskill.eval.metrics import pooled_summary  # noqa: E402
 from xskill.io.episode_store import EpisodeStore  # noqa: E402
 from xskill.stages.evaluate import plan_jobs, prompt_skills, run_rollouts  # noqa: E402
-from xskill.stages.inputs import augmented_stores, episodes_by_embodiment, robot_episodes, z_at_control_steps  # noqa: E402
+from xskill.stages.inputs import (  # noqa: E402
+    augmented_stores,
+    episodes_by_embodiment,
+    human_skill_lists,
+    robot_episodes,
+    z_at_control_steps,
+)
 from xskill.train.sat import evaluate_sat, save_sat, split_episodes, train_sat  # noqa: E402
 from xskill.train.skill_discovery import load_skill_model  # noqa: E402
 
@@ -85,7 +91,9 @@ def train(args) -> None:
             print(f"{args.name}: step {step}/{total} loss {row['loss']:.4f}", flush=True)
 
     started = time.perf_counter()
-    sat, curve, heldout = train_sat(episodes, profile.sat, workdir, "cpu", profile.seed, progress, prototypes=prototypes)
+    human_lists = human_skill_lists(ctx)[1] if profile.sat.imagined_share > 0 else []
+    sat, curve, heldout = train_sat(episodes, profile.sat, workdir, "cpu", profile.seed, progress, prototypes=prototypes,
+                                    human_lists=human_lists)
     train_s = time.perf_counter() - started
     save_sat(workdir / "sat.pt", sat)
     train_ids, held_ids = split_episodes(len(episodes), profile.sat.holdout_fraction, profile.seed)

@@ -50,9 +50,11 @@ skill:
   # 3e-4: at 1e-3 a fresh encoder can settle in the collapsed state (both losses at chance).
   lr: 3.0e-4
   freeze_prototypes_iters: 1
-  # ~38 steps per iteration (300 videos / 8); a median 1.8 s a step with 2 threads on this CPU with
-  # the motion token (40.5 min of training, 42.8 min for the stage; docs/lab/kitchen-runs.md).
-  iterations: 30
+  # ~38 steps per iteration (300 videos / 8), ~1.1 s a step with 2 threads on this CPU. At 30
+  # iterations (b843a96) the alignment check on training episodes had levelled off by step 400:
+  # other-episode retrieval 0.587 at 400, 0.55-0.57 from 500 to 1140; NMI 0.399 at 400, 0.416 at
+  # the end (docs/lab/performance.md). 12 iterations stop at step 456, 60 % less time.
+  iterations: 12
   eval_every: 100
   embed_batch: 256
 sat:
@@ -70,6 +72,11 @@ sat:
   # (docs/lab/kitchen-runs.md).
   epochs: 10
   batch: 256
+  # Half the demos read, each epoch, their list retold from the human training videos (RHyME's
+  # imagined lists, xskill/data/imagined_lists.py). SAT lab on the b843a96 z, validation orders,
+  # 20 rollouts: same / cross x1 / cross x1.5 = 51.2 / 49.4 / 52.5 against 48.8 / 43.8 / 43.8 with
+  # robot lists only; all retold lists (share 1.0) 36.9 / 40.0 / 39.4 (docs/lab/sat-lab.md).
+  imagined_share: 0.5
 policy:
   obs: state
   # The policy lab's recipe (docs/lab/policy-lab.md): an MLP denoiser (3 x 512) predicting the
@@ -94,3 +101,5 @@ policy:
 eval:
   max_steps: 480
   rollouts: 50
+  # the sphere videos are paired re-renders: the sphere-tracked diagnostic can run
+  tracked_cross: true

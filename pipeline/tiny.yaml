@@ -43,6 +43,7 @@ sat:
   ff: 128
   epochs: 8
   batch: 128
+  imagined_share: 0.5  # as kitchen
 policy:
   obs: state
   prediction: sample
@@ -57,3 +58,4 @@ policy:
 eval:
   max_steps: 480
   rollouts: 2
+  tracked_cross: true  # as kitchen

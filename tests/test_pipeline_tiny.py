@@ -60,7 +60,7 @@ def test_tiny_profile_end_to_end(tiny_run):
         assert 0.0 <= metrics[space]["twin_rank/human_to_robot"] <= 1.0
         assert 0.0 <= metrics[space]["retrieval_other_episodes/human_to_robot"] <= 1.0
     results = json.loads((run / "evaluate" / "results.json").read_text())
-    assert set(results) == {"same", "cross_x1", "cross_x1.5", "tracked"}
+    assert set(results) == {"same", "cross_x1", "cross_x1.5", "tracked", "tracked_cross"}
     assert all(0.0 <= c["score"] <= 1.0 for c in results.values())
     table_md = (run / "evaluate" / "results.md").read_text()
     assert "| XSkill, paper (K = 128) | 95.8 | 89.4 | 70.2 |" in table_md and "xskill, this run" in table_md
@@ -105,7 +105,7 @@ def test_no_validation_or_test_episode_reaches_a_trainer(tiny_run):
     reserved = {tuple(o) for o in profile.collect.held_out_orders + profile.collect.validation_orders}
     table = read_episodes(run / "ingest" / "episodes.parquet")
     train_ids = {(r.embodiment, r.id) for r in table if r.split == "train"}
-    for stage, embodiments in (("skill-embed", {"robot", "human"}), ("sat-train", {"robot"}), ("policy-train", {"robot"})):
+    for stage, embodiments in (("skill-embed", {"robot", "human"}), ("sat-train", {"robot", "human"}), ("policy-train", {"robot"})):
         trained_on = json.loads((run / stage / "trained_on.json").read_text())
         assert set(trained_on) == embodiments, stage
         for embodiment, episodes in trained_on.items():
@@ -206,7 +206,7 @@ def test_the_sat_lab_trains_a_variant_and_rolls_out_the_validation_orders(tiny_r
     assert row["layout"] == "joint" and 0.0 <= row["heldout_across"]["prototype_match"] <= 1.0
     profile = load_profile("tiny")
     validation = {">".join(o) for o in profile.collect.validation_orders}
-    assert set(row["validation"]) == {"same", "cross_x1", "cross_x1.5", "tracked"}
+    assert set(row["validation"]) == {"same", "cross_x1", "cross_x1.5", "tracked", "tracked_cross"}
     assert all(set(c["orders"]) == validation for c in row["validation"].values())  # never a test order
 
 

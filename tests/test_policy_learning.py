@@ -62,8 +62,15 @@ def test_a_short_training_opens_the_microwave(tmp_path, one_thread):
     policy, curve = train_policy(episodes, params, tmp_path, "cpu", seed=0, tasks=tasks)
     assert curve.rows[-1]["loss"] < 0.1 * curve.rows[0]["loss"]
     env = KitchenEnv(render_size=None, obs_noise=0.01, max_steps=MAX_STEPS)
-    done = [rollout(env, policy, TaskSkill(policy, [TASK]), SPEC, seed, MAX_STEPS)[0] for seed in range(3)]
-    assert sum(d == [TASK] for d in done) >= 2, f"completed {done}"
+    done = [rollout(env, policy, TaskSkill(policy, [TASK]), SPEC, seed, MAX_STEPS) for seed in range(3)]
+    assert sum(completed == [TASK] for completed, _ in done) >= 2, f"completed {[c for c, _ in done]}"
+    # told what was prompted, a rollout that has done it all stops at that step, as it was then
+    for seed, (completed, full) in enumerate(done):
+        short_completed, short = rollout(env, policy, TaskSkill(policy, [TASK]), SPEC, seed, MAX_STEPS, prompted=[TASK])
+        assert short_completed == completed and len(full.action) == MAX_STEPS
+        if completed:
+            assert len(short.action) == full.completion_steps[0] < MAX_STEPS
+            np.testing.assert_array_equal(np.array(short.action), np.array(full.action[: len(short.action)]))
 
 
 def test_rollouts_side_by_side_act_as_each_alone():

@@ -186,6 +186,10 @@ class SatParams(Section):
     demos_per_batch: int = Field(
         0, ge=0, description="0: a batch is random states; n: the states of n demo chunks, so each demo is encoded "
         "once for many states (layout cross)")
+    imagined_share: float = Field(
+        0.0, ge=0, le=1, description="share of robot demos that, each epoch, read an imagined skill list retold from "
+        "the human training videos instead of their own (RHyME); 0: robot lists only (the paper's)")
+    imagined_segments: int = Field(4, ge=1, description="parts a robot list is cut into for retelling")
     layers: int = Field(16, ge=1)
     heads: int = Field(4, ge=1)
     ff: int = Field(512, ge=8)
@@ -249,6 +253,9 @@ class EvalParams(Section):
     seed: int = Field(0, ge=0, description="rollout r uses seed + r (the paper: seeds 0-49)")
     record_frames: int = Field(1, ge=0, description="rollouts per condition rendered for the viewer (of the first test prompt)")
     batch: int = Field(25, ge=1, description="rollouts a worker runs side by side, their policy calls batched")
+    tracked_cross: bool = Field(
+        False, description="also roll out tracked_cross, a diagnostic that needs paired videos: the human prompt's own "
+        "z at the frame the robot tracker picks (splits 'the human z sit elsewhere' from 'SAT misreads them')")
 
 
 class Profile(Section):

@@ -108,9 +108,10 @@ class SkillAlignmentSamples(EpisodeArrays):
         self.episode_of = np.repeat(np.arange(len(episodes)), self.lengths)
         self.z_lists = [np.asarray(ep["z"], dtype=np.float32) for ep in episodes]
 
-    def draw_skill_tokens(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """A fresh (episodes, n, D) draw of each episode's skill tokens."""
-        return np.stack([sample_skill_tokens(z_list, n, rng) for z_list in self.z_lists])
+    def draw_skill_tokens(self, n: int, rng: np.random.Generator, lists: Sequence[np.ndarray] | None = None) -> np.ndarray:
+        """A fresh (episodes, n, D) draw of each episode's skill tokens, from its own z list or from
+        `lists` (one per episode: another list of the same demonstration)."""
+        return np.stack([sample_skill_tokens(z_list, n, rng) for z_list in (self.z_lists if lists is None else lists)])
 
     def batch(self, indices: np.ndarray, skill_tokens: np.ndarray) -> dict[str, Any]:
         """-> {"obs": {key: (B, ...)}, "skill_tokens": (U, n, D) of the U episodes the states come

@@ -30,7 +30,7 @@ SKILL_METRICS = ("nmi", "distribution_similarity", "retrieval/human_to_robot", "
                  "retrieval_other_episodes/human_to_robot", "retrieval_other_episodes/robot_to_human",
                  "retrieval_chance/human_to_robot", "twin_rank/human_to_robot", "twin_top1/human_to_robot",
                  "shared_prototypes")
-CONDITION_ROWS = ("same", "cross_x1", "cross_x1.5", "tracked", "task", "none")
+CONDITION_ROWS = ("same", "cross_x1", "cross_x1.5", "tracked", "tracked_cross", "task", "none")
 # Conditions in the order the skill channel loses information, each differing from the one before
 # by one part of XSkill: that part is where a drop between them is lost.
 LOSS_CHAIN = (
@@ -39,6 +39,11 @@ LOSS_CHAIN = (
     ("tracked", "same", "SAT: z read by SAT from the robot prompt's skill list in place of the tracked z"),
     ("same", "cross_x1", "the skill space across embodiments: the human prompt's z in place of the robot's"),
     ("cross_x1", "cross_x1.5", "speed: the human prompt played 1.5x faster"),
+    # the split of the cross-embodiment loss, where the diagnostic ran (it needs paired videos)
+    ("tracked", "tracked_cross", "the skill space across embodiments, without SAT: the human prompt's own z at the "
+     "frame the robot tracker picks (diagnostic: paired videos)"),
+    ("tracked_cross", "cross_x1", "SAT across embodiments: z read by SAT from the human prompt's list in place of its "
+     "tracked z"),
 )
 
 

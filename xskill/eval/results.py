@@ -36,6 +36,8 @@ def per_order_rows(summary: dict, columns: list[str]) -> list[str]:
 
 CONTROL_LABELS = {
     "tracked": "tracked z: the robot prompt's own z at its frame nearest the current state",
+    "tracked_cross": "tracked human z (diagnostic, paired videos): the human prompt's own z at the frame the robot "
+                     "tracker picks",
     "task": "task: the first prompted sub-task not yet done, one-hot (upper bound of a skill channel)",
     "none": "none: no skill conditioning",
 }
@@ -59,6 +61,7 @@ def results_table(summary: dict, profile: Profile) -> str:
     ]
     if profile.policy.condition == "z":
         columns, heads = table_1_columns(profile.eval.speeds)
+        controls = [c for c in ("tracked", "tracked_cross") if c in summary]
         paper = PAPER_TABLE_1.get(k, PAPER_TABLE_1[128])
         lines += [
             "| method | " + " | ".join(heads) + " |",
@@ -67,11 +70,11 @@ def results_table(summary: dict, profile: Profile) -> str:
             "| xskill, this run | " + " | ".join(score_with_interval(summary.get(c)) for c in columns) + " |",
             "| full-sequence success, this run | " + " | ".join(_cell(summary, c, "full_success") for c in columns) + " |",
             "",
-            f"Control without SAT: {CONTROL_LABELS['tracked']}: score {score_with_interval(summary.get('tracked'))}, "
-            f"full-sequence success {_cell(summary, 'tracked', 'full_success')}.",
+            *(f"Control without SAT: {CONTROL_LABELS[c]}: score {score_with_interval(summary.get(c))}, "
+              f"full-sequence success {_cell(summary, c, 'full_success')}." for c in controls),
             "", "Per test order:", "",
-            "| order | " + " | ".join(heads + ["tracked"]) + " |", "|---|" + "---|" * (len(heads) + 1),
-            *per_order_rows(summary, columns + ["tracked"]),
+            "| order | " + " | ".join(heads + controls) + " |", "|---|" + "---|" * (len(heads) + len(controls)),
+            *per_order_rows(summary, columns + controls),
         ]
     else:
         condition = profile.policy.condition

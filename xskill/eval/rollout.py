@@ -168,10 +168,11 @@ def rollout(
     obs_spec: ObservationSpec,
     seed: int,
     max_steps: int,
+    prompted: Sequence[str] | None = None,
 ) -> tuple[list[str], RolloutRecord]:
     """Returns the sub-tasks completed, in order, and the recorded trajectory (z_pred only when the
-    skill source predicts a z)."""
-    return rollouts([env], policy, [skill], obs_spec, [seed], max_steps)[0]
+    skill source predicts a z). With `prompted`, it ends once all of them are done."""
+    return rollouts([env], policy, [skill], obs_spec, [seed], max_steps, None if prompted is None else [prompted])[0]
 
 
 @torch.no_grad()
@@ -182,10 +183,13 @@ def rollouts(
     obs_spec: ObservationSpec,
     seeds: Sequence[int],
     max_steps: int,
+    prompted: Sequence[Sequence[str]] | None = None,
 ) -> list[tuple[list[str], RolloutRecord]]:
     """Rollout i runs env i with skill source i and seed i; all of them side by side, step for step,
     so that each replanning is one batched policy call. Each rollout draws its own noise from its
-    own seed, so its actions are those it gets alone (up to float rounding of the batched call)."""
+    own seed, so its actions are those it gets alone (up to float rounding of the batched call).
+    With `prompted` (rollout i's prompted sub-tasks), a rollout that has done all of its own stops
+    stepping: nothing it does later can change its score."""
     count = len(envs)
     rngs = [np.random.default_rng(seed) for seed in seeds]
     generators = [torch.Generator().manual_seed(seed) for seed in seeds]
@@ -198,25 +202,30 @@ def rollouts(
     completed: list[list[str]] = [[] for _ in range(count)]
     ensembles = [TemporalEnsemble(policy.params.ensemble_decay) if policy.params.execution == "ensemble" else None
                  for _ in range(count)]
+    goals = [set(p) for p in prompted] if prompted is not None else None
+    live = list(range(count))
     step = 0
-    while step < max_steps:
-        stacked = [_stack(h) for h in histories]
-        z = torch.cat([skill({k: v[:, -1] for k, v in st.items()}, done)
-                       for skill, st, done in zip(skills, stacked, completed, strict=True)])
+    while step < max_steps and live:
+        stacked = [_stack(histories[i]) for i in live]
+        z = torch.cat([skills[i]({k: v[:, -1] for k, v in st.items()}, completed[i]) for i, st in zip(live, stacked, strict=True)])
         batch = {k: torch.cat([st[k] for st in stacked]) for k in stacked[0]}
+        noise = [generators[i] for i in live]
         if ensembles[0] is None:
-            chunks = policy.predict_action(batch, z, generator=generators).numpy()
+            chunks = policy.predict_action(batch, z, generator=noise).numpy()
         else:
-            plans = policy.predict_action(batch, z, generator=generators, horizon=policy.future_steps).numpy()
-            chunks = np.stack([e.action(step, plan)[None] for e, plan in zip(ensembles, plans, strict=True)])
+            plans = policy.predict_action(batch, z, generator=noise, horizon=policy.future_steps).numpy()
+            chunks = np.stack([ensembles[i].action(step, plan)[None] for i, plan in zip(live, plans, strict=True)])
         ended = False
+        stepping = list(live)
         for offset in range(chunks.shape[1]):
-            for i, env in enumerate(envs):
-                record, action = records[i], chunks[i, offset]
+            for row, i in enumerate(live):
+                if i not in stepping:
+                    continue
+                env, record, action = envs[i], records[i], chunks[row, offset]
                 record.qpos.append(obs[i]["qpos"])
                 record.action.append(action)
                 if skills[i].records_z:
-                    record.z_pred.append(z[i].numpy())
+                    record.z_pred.append(z[row].numpy())
                 record.sim_state.append(env.get_sim_state())
                 obs[i], _, _, truncated, info = env.step(action)
                 histories[i].append(policy_observation(obs[i], obs_spec))
@@ -224,9 +233,12 @@ def rollouts(
                 record.completion_steps += [step + 1] * len(new)
                 completed[i] = list(info["completed"])
                 ended = ended or truncated
+                if goals is not None and goals[i] <= set(completed[i]):
+                    stepping.remove(i)
             step += 1
-            if ended or step >= max_steps:
+            if ended or step >= max_steps or not stepping:
                 break
+        live = stepping
         if ended:
             break
     return list(zip(completed, records, strict=True))
@@ -281,7 +293,8 @@ def rollout_scores(
     (done_<task>) over one rollout per seed, side by side (one env each); rollout r follows prompt
     r mod len(prompts), each prompt being its order and a factory of its skill source."""
     ordered = [prompts[r % len(prompts)] for r in range(len(seeds))]
-    done = rollouts(envs[: len(seeds)], policy, [make() for _, make in ordered], obs_spec, seeds, max_steps)
+    done = rollouts(envs[: len(seeds)], policy, [make() for _, make in ordered], obs_spec, seeds, max_steps,
+                    [prompted for prompted, _ in ordered])
     summary = summarise_rollouts([list(prompted) for prompted, _ in ordered], [completed for completed, _ in done])
     return {"score": summary["score"], "full_success": summary["full_success"]} | {
         f"done_{t}": v for t, v in summary["per_task"].items()}

@@ -10,6 +10,8 @@ conditions follow the policy's `policy.condition`:
               resampled to 1/s of its frames and re-embedded.
               tracked: a control without SAT, the robot prompt's own z at the prompt frame
               nearest the current state (moving forward only, so in step with the rollout).
+              tracked_cross (eval.tracked_cross, a diagnostic that needs paired videos): the
+              human prompt's own z at the frame the robot tracker picks.
 - task        task: the policy is given the first prompted sub-task not yet completed (what a
               perfect skill channel would give; no video, no SAT).
 - none        none: an unconditioned policy (the prompt cannot reach it).
@@ -68,7 +70,8 @@ class RolloutJob:
 
 def condition_names(profile: Profile) -> list[str]:
     if profile.policy.condition == "z":
-        return ["same"] + [f"cross_x{speed:g}" for speed in profile.eval.speeds] + ["tracked"]
+        return (["same"] + [f"cross_x{speed:g}" for speed in profile.eval.speeds] + ["tracked"]
+                + (["tracked_cross"] if profile.eval.tracked_cross else []))
     return [profile.policy.condition]
 
 
@@ -93,7 +96,8 @@ def run_rollouts(job: RolloutJob) -> list[dict]:
                                max_steps=profile.eval.max_steps))
     spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
     skills = [prompt_skill(policy, job.prompted, job.prompt_z, job.prompt_obs, sat) for _ in job.seeds]
-    done = rollouts(envs[: len(job.seeds)], policy, skills, spec, job.seeds, profile.eval.max_steps)
+    done = rollouts(envs[: len(job.seeds)], policy, skills, spec, job.seeds, profile.eval.max_steps,
+                    [job.prompted] * len(job.seeds))
     results = []
     for r, (seed, (completed, record)) in enumerate(zip(job.seeds, done, strict=True)):
         arrays = {
@@ -154,6 +158,14 @@ def prompt_skills(ctx: StageContext, split: str = "prompt") -> list[dict]:
                 source = ArrayFrameSource([frames[speed_up(len(frames), speed)]])
                 z = embed_source(skill_model, source, profile.skill, profile.augment, torch.device("cpu"), "human")[0]
             entry[f"cross_x{speed:g}"] = z
+        if profile.eval.tracked_cross:
+            if human.length != robot.length:
+                raise StageFailed(f"evaluate: eval.tracked_cross needs paired videos, but prompt {robot.id}'s human video "
+                                  f"has {human.length} steps and its robot episode {robot.length}")
+            human_index = stores["human"].get_episode(human.index, ["source_index"])["source_index"]
+            entry["tracked_cross"] = z_at_control_steps(z_stores["human"].get_episode(human.index)["z"], human_index,
+                                                        human.length)
+            entry["tracked_cross_obs"] = entry["tracked_obs"]
     if not prompts:
         raise StageFailed(f"evaluate: no prompt demonstrations (split '{split}') in the episodes table")
     return prompts
@@ -170,7 +182,7 @@ def plan_jobs(profile: Profile, prompts: list[dict], models: tuple[Path, Path]) 
             for start in range(0, len(seeds), profile.eval.batch):
                 jobs.append(RolloutJob(
                     condition=condition, prompt_id=prompt["id"],
-                    prompt_embodiment="human" if condition.startswith("cross") else "robot",
+                    prompt_embodiment="human" if condition.startswith("cross") or condition == "tracked_cross" else "robot",
                     prompted=prompt["tasks"], seeds=tuple(seeds[start : start + profile.eval.batch]),
                     prompt_z=prompt.get(condition), prompt_obs=prompt.get(f"{condition}_obs"),
                     record_frames=max(profile.eval.record_frames - start, 0) if p == 0 else 0,

@@ -82,6 +82,13 @@ def robot_episodes(ctx: StageContext, kind: str, split: str = "train") -> tuple[
     return records, episodes
 
 
+def human_skill_lists(ctx: StageContext, split: str = "train") -> tuple[list[EpisodeRecord], list[np.ndarray]]:
+    """The human videos of a split and their z lists (on their training frames, as a prompt's)."""
+    records = [r for r in episodes_by_embodiment(ctx)["human"] if r.split == split]
+    z_store = EpisodeStore.open(ctx.upstream("skill-embed") / "human.zarr")
+    return records, [z_store.get_episode(r.index)["z"] for r in records]
+
+
 def demonstration_episode(index: int, tasks: list[str], task_ends: list[int], arrays: dict[str, np.ndarray],
                           fps: float) -> tuple[EpisodeRecord, dict]:
     """A physics-only demonstration (its "qpos", "object_qpos" and "action" arrays, the sub-tasks

@@ -1,9 +1,10 @@
 """sat-train: the Skill Alignment Transformer, which reads a demonstration's skill list and the
 robot's current state and says which skill to execute now.
 
-Trained on the robot training episodes (MSE to the episode's own z_t); a share of episodes is held
-out to report prediction error, cosine similarity and how often the predicted z falls on the
-target's prototype.
+Trained on the robot training episodes (MSE to the episode's own z_t), reading their own skill
+lists and, with `sat.imagined_share`, lists retold from the human training videos; a share of
+episodes is held out to report prediction error, cosine similarity and how often the predicted z
+falls on the target's prototype.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import torch
 
 from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
-from xskill.stages.inputs import robot_episodes, write_trained_on
+from xskill.stages.inputs import human_skill_lists, robot_episodes, write_trained_on
 from xskill.train.checkpoint import pick_device
 from xskill.train.distributed import train_data_parallel
 from xskill.train.sat import save_sat, train_sat
@@ -27,14 +28,21 @@ def run(ctx: StageContext) -> dict:
     records, episodes = robot_episodes(ctx, profile.sat.obs)
     if len(episodes) < 2:
         raise StageFailed("sat-train: needs at least two robot training episodes (one is held out)")
+    trained_on = {"robot": records}
+    human_lists = []
+    if profile.sat.imagined_share > 0:
+        trained_on["human"], human_lists = human_skill_lists(ctx)
+        if len(human_lists) < 2:
+            raise StageFailed("sat-train: sat.imagined_share needs at least two human training videos")
     skill_model = load_skill_model(ctx.upstream("skill-embed") / "model.pt", torch.device("cpu"))
     prototypes = skill_model.prototypes.weight.detach().numpy()
     with progress_bar() as bar:
         sat, curves, metrics = train_data_parallel(
             profile.engine.processes, pick_device(profile.engine.device), train_sat, episodes, profile.sat, ctx.work,
-            seed=profile.seed, progress=training_progress(bar, "sat-train"), prototypes=prototypes)
+            seed=profile.seed, progress=training_progress(bar, "sat-train"), prototypes=prototypes,
+            human_lists=human_lists)
     save_sat(ctx.out / "sat.pt", sat)
-    write_trained_on(ctx.out / "trained_on.json", {"robot": records})
+    write_trained_on(ctx.out / "trained_on.json", trained_on)
     curves.write(ctx.out / "curves.parquet")
     (ctx.out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     shutil.rmtree(ctx.work, ignore_errors=True)

@@ -1,8 +1,11 @@
 """Training loop of the Skill Alignment Transformer, and its held-out evaluation.
 
-SAT learns, from robot demos alone, to read "which skill now" off a demo's skill list and the
-robot's state: MSE between its prediction and the demo's own z_t. The skill tokens are re-drawn
-every epoch (the authors drew them once per episode, so SAT saw a single subset of each demo).
+SAT learns to read "which skill now" off a demo's skill list and the robot's state: MSE between
+its prediction and the demo's own z_t. The skill tokens are re-drawn every epoch (the authors drew
+them once per episode, so SAT saw a single subset of each demo). The paper's lists are the robot
+demo's own; with `imagined_share` a share of the demos read, each epoch, their list retold from
+the human training videos (`xskill.data.imagined_lists`), so SAT also learns to read the other
+embodiment's z.
 Whole episodes are held out, because frames of one episode are near-duplicates: a frame-level
 split would measure memorisation. Checkpoint and resume work as in the policy loop.
 """
@@ -18,6 +21,7 @@ import torch
 from torch.nn import functional as F
 
 from xskill.config import SatParams
+from xskill.data.imagined_lists import imagined_lists
 from xskill.data.windows import (
     Episode,
     SkillAlignmentSamples,
@@ -51,15 +55,22 @@ def train_sat(
     progress: Progress | None = None,
     *,
     prototypes: np.ndarray | None = None,
+    human_lists: Sequence[np.ndarray] = (),
 ) -> tuple[SkillAlignmentTransformer, CurveLog, dict[str, float]]:
-    """episodes: {"obs", "z"} per robot episode (actions unused). prototypes (K, D), optional:
-    adds the held-out share of predictions whose nearest prototype is the target's."""
+    """episodes: {"obs", "z"} per robot episode (actions unused), in index order. prototypes
+    (K, D), optional: adds the held-out share of predictions whose nearest prototype is the
+    target's. human_lists: the human training videos' z lists in index order, which imagined
+    lists are retold from (needed when params.imagined_share > 0)."""
     device = torch.device(device)
     checkpoint_path = Path(workdir) / CHECKPOINT_NAME
     torch.manual_seed(seed)  # weight initialisation
 
     train_ids, held_ids = split_episodes(len(episodes), params.holdout_fraction, seed)
     train_set = SkillAlignmentSamples([episodes[i] for i in train_ids])
+    retold = None
+    if params.imagined_share > 0:
+        retold_all = imagined_lists([ep["z"] for ep in episodes], human_lists, params.imagined_segments)
+        retold = [retold_all[i] for i in train_ids]
     sat = SkillAlignmentTransformer(params.obs, train_set.obs_shapes, train_set.z_dim, params, params.image_feature)
     sat.obs_encoder.fit_normalizers(train_set.obs, params.obs_range_floor)
     sat.to(device).train()
@@ -88,6 +99,10 @@ def train_sat(
         epoch_rng = np.random.default_rng([seed, epoch])
         skill_tokens = train_set.draw_skill_tokens(params.tokens, epoch_rng)
         batches = epoch_batches(epoch_rng)
+        if retold is not None:  # drawn after the batches, so imagined_share 0 trains as before
+            reads_retold = epoch_rng.random(len(train_ids)) < params.imagined_share
+            retold_tokens = train_set.draw_skill_tokens(params.tokens, epoch_rng, retold)
+            skill_tokens = np.where(reads_retold[:, None, None], retold_tokens, skill_tokens)
         for indices in batches[step - epoch * steps_per_epoch :]:  # skips what a resumed run already did
             batch = to_torch(train_set.batch(indices, skill_tokens), device)
             obs = add_observation_noise(batch["obs"], params.obs_noise, noise_generator)

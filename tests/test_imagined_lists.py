@@ -1,0 +1,93 @@
+import numpy as np
+import pytest
+import torch
+from test_sat_training import sat_params, two_skill_episodes
+from torch.nn import functional as F
+
+from xskill.data.imagined_lists import RetrievalPool, imagined_lists, sinkhorn_costs
+from xskill.data.windows import SkillAlignmentSamples
+from xskill.train.sat import evaluate_sat, split_episodes, train_sat
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest
+
+
+def unit(x):
+    return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+
+def other_embodiment(skills, seed):
+    """The same skills seen through another body: every z moved by one shared offset, so each
+    skill's nearest neighbour is still itself but a reader of robot z is fed shifted tokens."""
+    offset = np.random.default_rng(seed).normal(size=skills.shape[1]).astype(np.float32)
+    return unit(skills + unit(offset)).astype(np.float32)
+
+
+def block_list(skills, order, block, rng, noise=0.02):
+    z = np.concatenate([np.repeat(skills[k][None], block, axis=0) for k in order])
+    return (z + rng.normal(scale=noise, size=z.shape)).astype(np.float32)
+
+
+def test_transport_cost_is_zero_for_the_same_points_and_ranks_nearer_sets_first():
+    rng = np.random.default_rng(0)
+    points = F.normalize(torch.as_tensor(rng.normal(size=(16, 8)), dtype=torch.float32), dim=-1)
+    shuffled = points[torch.from_numpy(rng.permutation(16))]  # a set: the order does not matter
+    near = F.normalize(points + 0.1 * torch.randn(16, 8, generator=torch.Generator().manual_seed(1)), dim=-1)
+    far = F.normalize(torch.randn(16, 8, generator=torch.Generator().manual_seed(2)), dim=-1)
+    costs = sinkhorn_costs(points, torch.stack([far, near, shuffled]))
+    assert costs[2] < 0.01 and costs[2] < costs[1] < costs[0]
+
+
+def test_each_segment_is_retold_by_a_window_of_the_same_skill():
+    rng = np.random.default_rng(0)
+    robot_skills = unit(rng.normal(size=(4, 8))).astype(np.float32)
+    human_skills = other_embodiment(robot_skills, seed=1)
+    orders = [rng.permutation(4) for _ in range(12)]
+    robot = [block_list(robot_skills, order, 20, rng) for order in orders]
+    human = [block_list(human_skills, rng.permutation(4), 30, rng) for _ in range(12)]  # unpaired orders
+    retold = imagined_lists(robot, human, segments=4)
+    for order, z in zip(orders, retold, strict=True):
+        assert z.shape == (80, 8)
+        nearest = (z @ human_skills.T).argmax(axis=1)
+        assert (nearest == np.repeat(order, 20)).mean() > 0.95
+
+
+def test_a_demonstration_is_never_retold_from_its_own_twin():
+    """Paired twins identical to their robot lists would cost nothing; the halves keep them out."""
+    rng = np.random.default_rng(0)
+    robot = [rng.normal(size=(30, 8)).astype(np.float32) for _ in range(6)]
+    twins = [z.copy() for z in robot]
+    retold = imagined_lists(robot, twins, segments=3)
+    first_half, second_half = {0, 1, 2}, {3, 4, 5}
+    pool = RetrievalPool(twins)
+    for i, z in enumerate(retold):
+        sources = set()
+        for part in np.split(z, 3):
+            which, first, _ = pool.windows(len(part))
+            sources |= {int(k) for k, s in zip(which, first, strict=True) if np.array_equal(twins[k][s : s + len(part)], part)}
+        assert sources and sources <= (second_half if i in first_half else first_half)
+
+
+def test_sat_trained_on_imagined_lists_reads_the_other_embodiment(tmp_path):
+    """Unpaired human lists, their z moved by an embodiment offset: SAT trained on robot lists alone
+    misreads a human list of a held-out demo; with imagined lists it reads it."""
+    episodes, skills = two_skill_episodes(40)
+    human_skills = other_embodiment(skills, seed=3)
+    rng = np.random.default_rng(5)
+    human = [block_list(human_skills, rng.choice(4, size=2, replace=False), 10, rng) for _ in range(40)]
+    _, held_ids = split_episodes(len(episodes), 0.2, seed=0)
+    held = SkillAlignmentSamples([episodes[i] for i in held_ids])
+    # the held-out demos as a human would show them (a diagnostic: its own pairing)
+    held.z_lists = [block_list(human_skills, [int(np.argmax(ep["z"][0] @ skills.T)), int(np.argmax(ep["z"][-1] @ skills.T))],
+                               10, rng) for ep in (episodes[i] for i in held_ids)]
+    scores = {}
+    for share in (0.0, 0.5):
+        params = sat_params(imagined_share=share, imagined_segments=2)
+        sat, _, _ = train_sat(episodes, params, tmp_path / str(share), "cpu", seed=0, human_lists=human)
+        scores[share] = evaluate_sat(sat, held, np.zeros(8, np.float32), seed=0, prototypes=skills)["prototype_match"]
+    assert scores[0.5] > 0.9 and scores[0.5] > scores[0.0] + 0.25
+
+
+def test_imagined_lists_need_the_other_embodiment(tmp_path):
+    episodes, _ = two_skill_episodes(4)
+    with pytest.raises(ValueError, match="two training videos of each embodiment"):
+        train_sat(episodes, sat_params(imagined_share=0.5), tmp_path, "cpu", seed=0, human_lists=[])

@@ -1,0 +1,103 @@
+"""Imagined skill lists: a robot demonstration's z list retold in the other embodiment's z.
+
+SAT learns from robot skill lists, yet at test time reads a human video's list, whose z sit
+elsewhere in the space. Following RHyME (arXiv 2409.06615), each robot training list is cut into
+`segments` equal parts; each part is replaced by the window of a human training list, of the
+same length, whose z set is nearest in entropic optimal-transport cost (cosine distance); the
+retrieved windows, concatenated, are a human-embodiment list of the same demonstration that SAT
+can learn to read with the robot's own z as targets.
+
+No pairing is used: the training lists are split by index into two halves, and the robot lists
+of each half are retold from the human lists of the other. Where the human videos are paired
+re-renders of the robot episodes (the kitchen), a demonstration's own twin is therefore never
+in its retrieval pool.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+POINTS = 16  # z per segment in the transport cost: lists are smooth in time, 16 keep its shape
+WINDOW_STRIDE = 4  # candidate windows start every length // 4 steps
+SINKHORN_EPSILON = 0.05
+SINKHORN_ITERATIONS = 50
+
+
+def sinkhorn_costs(query: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+    """Entropic optimal-transport cost, uniform weights, cosine distance: query (P, D), candidates
+    (N, P, D) unit vectors -> (N,). The cost is at most 2, so the kernel exp(-cost / epsilon) stays
+    above 1e-18 and the plain scaling iterations are stable in float64."""
+    cost = (1 - torch.einsum("pd,nqd->npq", query, candidates)).double()
+    kernel = torch.exp(-cost / SINKHORN_EPSILON)
+    weight = 1.0 / query.shape[0]
+    v = torch.ones(cost.shape[0], cost.shape[2], 1, dtype=torch.float64)
+    for _ in range(SINKHORN_ITERATIONS):
+        u = weight / (kernel @ v)
+        v = weight / (kernel.transpose(1, 2) @ u)
+    plan = u * kernel * v.transpose(1, 2)
+    return (plan * cost).sum(dim=(1, 2)).float()
+
+
+def point_offsets(length: int) -> np.ndarray:
+    """Offsets of a window's POINTS evenly spaced steps."""
+    return np.linspace(0, length - 1, POINTS).round().astype(np.int64)
+
+
+class RetrievalPool:
+    """The other embodiment's lists, flattened and unit length once, so the points of every
+    candidate window are one gather."""
+
+    def __init__(self, lists: Sequence[np.ndarray]):
+        self.lists = [np.asarray(z, dtype=np.float32) for z in lists]
+        self.lengths = np.array([len(z) for z in self.lists])
+        self.offsets = np.concatenate([[0], np.cumsum(self.lengths)[:-1]])
+        self.unit = F.normalize(torch.as_tensor(np.concatenate(self.lists)), dim=-1)
+
+    def windows(self, length: int) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
+        """Every window of `length` steps (the whole list where shorter), starting every
+        length // WINDOW_STRIDE steps: its list, start, and points (N, POINTS, D)."""
+        stride = max(length // WINDOW_STRIDE, 1)
+        starts = [np.arange(0, max(n - length, 0) + 1, stride) for n in self.lengths]
+        which = np.repeat(np.arange(len(self.lists)), [len(s) for s in starts])
+        first = np.concatenate(starts)
+        spans = np.minimum(self.lengths[which], length)
+        index = self.offsets[which, None] + first[:, None] + np.stack([point_offsets(n) for n in spans])
+        return which, first, self.unit[torch.from_numpy(index)]
+
+    def retell(self, own: np.ndarray, segments: int) -> np.ndarray:
+        """One list (L, D) retold: each of its `segments` parts replaced by the window of the same
+        length with the lowest transport cost."""
+        own = np.asarray(own, dtype=np.float32)
+        bounds = np.linspace(0, len(own), min(segments, len(own)) + 1).round().astype(np.int64)
+        parts = []
+        for start, end in zip(bounds[:-1], bounds[1:], strict=True):
+            length = int(end - start)
+            which, first, points = self.windows(length)
+            query = F.normalize(torch.as_tensor(own[start:end][point_offsets(length)]), dim=-1)
+            best = int(sinkhorn_costs(query, points).argmin())
+            parts.append(self.lists[which[best]][first[best] : first[best] + length])
+        return np.concatenate(parts)
+
+
+def halves(count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Positions 0..count-1 split by index into a first and a second half."""
+    return np.arange(count // 2), np.arange(count // 2, count)
+
+
+def imagined_lists(own_lists: Sequence[np.ndarray], other_lists: Sequence[np.ndarray], segments: int) -> list[np.ndarray]:
+    """Each robot list retold from the other embodiment's lists of the other half by index.
+    own_lists and other_lists: each embodiment's training z lists in episode-index order."""
+    if len(own_lists) < 2 or len(other_lists) < 2:
+        raise ValueError("imagined skill lists need at least two training videos of each embodiment")
+    own_first, own_second = halves(len(own_lists))
+    other_first, other_second = halves(len(other_lists))
+    out: list[np.ndarray] = [np.empty(0)] * len(own_lists)
+    for own_half, pool_half in ((own_first, other_second), (own_second, other_first)):
+        pool = RetrievalPool([other_lists[k] for k in pool_half])
+        for i in own_half:
+            out[i] = pool.retell(own_lists[i], segments)
+    return out

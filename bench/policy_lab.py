@@ -12,7 +12,9 @@ out on the profile's validation orders and on each sub-task of the first of them
 start pose, with the profile's evaluation noise, seeds and step limit. It never rolls out the test
 orders: a tuning tool that reads them makes the report worthless (`xskill evaluate` reads them). For every rollout it records where it stopped:
 the first sub-task not done in order, its distance to done, and whether the arm still moved.
-Each result is one line of `results.jsonl`; `table` prints them as a markdown table.
+Each result is one line of `results.jsonl`; `table` prints them as a markdown table; `transitions` prints,
+per transition of each validation order (a done, b next), how many training demonstrations
+perform it, how many rollouts reached it and passed it, and how those that failed there ended.
 A second `train` with the same NAME and settings resumes or reuses the checkpoint.
 """
 
@@ -31,7 +33,7 @@ import numpy as np
 import torch
 
 from xskill.config import Profile, load_profile
-from xskill.eval.metrics import summarise_rollouts
+from xskill.eval.metrics import demonstrated_transitions, summarise_rollouts, transition_outcomes, transitions
 from xskill.eval.rollout import ObservationSpec, TaskSkill, rollout, where_stopped
 from xskill.io.tables import EpisodeRecord
 from xskill.sim.kitchen import CONTROL_TIMESTEP, KitchenEnv
@@ -97,8 +99,24 @@ def load_demos(path: Path, fps: float) -> tuple[list[EpisodeRecord], list[dict]]
     return [record for record, _ in pairs], [episode for _, episode in pairs]
 
 
-def evaluate(policy, profile: Profile, orders: list[list[str]], rollouts: int) -> dict:
-    """Rollouts of each prompted order: the summary and where every failed rollout stopped."""
+def transition_rows(order: list[str], done: list[list[str]], stops: list[dict], demos: dict) -> dict:
+    """Per transition of an order (a done, b next): the training demonstrations that perform it,
+    the rollouts that reached it and passed it, and how the ones that failed there ended (the
+    arm still moving, or still)."""
+    outcomes = transition_outcomes([order] * len(done), done)
+    failed_at = Counter()
+    for stop in stops:
+        if stop["task"] is not None:
+            pair = transitions(order)[order.index(stop["task"])]
+            failed_at[(pair, "moving" if stop["arm_moving"] else "still")] += 1
+    return {f"{a}>{b}": {"demos": demos.get((a, b), 0), **outcomes.get((a, b), {"reached": 0, "passed": 0}),
+                         "failed_moving": failed_at[((a, b), "moving")], "failed_still": failed_at[((a, b), "still")]}
+            for a, b in transitions(order)}
+
+
+def evaluate(policy, profile: Profile, orders: list[list[str]], rollouts: int, demos: dict) -> dict:
+    """Rollouts of each prompted order: the summary, where every failed rollout stopped, and per
+    transition (demos: how many training demonstrations perform each) how often it was passed."""
     env = KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
                      max_steps=profile.eval.max_steps)
     spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
@@ -117,6 +135,7 @@ def evaluate(policy, profile: Profile, orders: list[list[str]], rollouts: int) -
             "per_task": {t: round(v, 2) for t, v in summary["per_task"].items()},
             "stopped_at": dict(Counter(f"{s['task']}:{'moving' if s['arm_moving'] else 'still'}" for s in failed)),
             "median_distance": round(float(np.median([s["distance"] for s in failed])), 3) if failed else None,
+            "transitions": transition_rows(order, done, stops, demos),
             "eval_s": round(time.perf_counter() - started)}
     return results
 
@@ -151,7 +170,7 @@ def train(args) -> None:
                "demos": len(episodes), "steps": int(last["step"]), "train_s": round(float(last["train_s"])),
                "final_loss": round(float(last["loss"]), 5), "threads": torch.get_num_threads(),
                "rollouts": args.rollouts, "order_role": "validation", "obs_noise": profile.eval.obs_noise, "max_steps": profile.eval.max_steps,
-               "orders": evaluate(policy, profile, orders, args.rollouts),
+               "orders": evaluate(policy, profile, orders, args.rollouts, demonstrated_transitions([r.tasks for r in records])),
                "seconds_so_far": round(time.perf_counter() - started)}
         with open(args.lab / "results.jsonl", "a") as f:
             f.write(json.dumps(row) + "\n")
@@ -179,6 +198,20 @@ def table(args) -> None:
               f"{role} | {result['score']:.3f} / {result['full_success']:.2f} | {per_task} | {alone_text} | {stops or '-'} |")
 
 
+def transitions_table(args) -> None:
+    """Per row and validation order, each transition: demonstrations in the training draw, rollouts
+    that reached it, the share that passed it, and how the failures there ended."""
+    rows = [json.loads(line) for line in (args.lab / "results.jsonl").read_text().splitlines() if line.strip()]
+    print("| name | order | transition (done > next) | demos | reached | passed | failed there: arm moving / still |")
+    print("|---|---|---|---|---|---|---|")
+    for row in rows:
+        for order, result in row["orders"].items():
+            for pair, t in result.get("transitions", {}).items():
+                passed = f"{t['passed'] / t['reached']:.0%}" if t["reached"] else "-"
+                print(f"| {row['name']} | {order.replace('>', ' > ')} | {pair.replace('>', ' > ')} | {t['demos']} | "
+                      f"{t['reached']} | {passed} | {t['failed_moving']} / {t['failed_still']} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--lab", type=Path, default=DEFAULT_LAB, help="the lab's folder (demos, checkpoints, results)")
@@ -201,12 +234,15 @@ def main() -> None:
                          help="evaluate the trained policy with each: ensemble[:DECAY], chunks:H (H actions per chunk); "
                               "default: the profile's policy.execution")
     commands.add_parser("table", help="print results.jsonl as a markdown table")
+    commands.add_parser("transitions", help="print each row's per-transition failure analysis as a markdown table")
     args = parser.parse_args()
     if args.command == "demos":
         make_demos(load_profile(args.profile, args.set), args.lab)
     elif args.command == "train":
         torch.set_num_threads(args.threads)
         train(args)
+    elif args.command == "transitions":
+        transitions_table(args)
     else:
         table(args)
 

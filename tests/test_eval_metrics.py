@@ -6,11 +6,13 @@ import pytest
 from xskill.eval.metrics import (
     bootstrap_over_seeds,
     bootstrap_pooled,
+    demonstrated_transitions,
     in_order_completed,
     interval,
     pooled_summary,
     scores_by_order,
     summarise_rollouts,
+    transition_outcomes,
 )
 
 PROMPT = ("microwave", "kettle", "light_switch", "slide_cabinet")
@@ -21,6 +23,17 @@ def test_in_order_match_is_greedy_over_time():
     assert in_order_completed(PROMPT, ["kettle", "microwave", "light_switch"]) == 1  # kettle first is out of order
     assert in_order_completed(PROMPT, ["microwave", "slide_cabinet", "kettle"]) == 2
     assert in_order_completed(PROMPT, []) == 0
+
+
+def test_transitions_count_who_reached_each_step_and_who_passed_it():
+    done_all, stuck_after_one, out_of_order = list(PROMPT), ["microwave", "light_switch"], ["kettle", "microwave"]
+    outcomes = transition_outcomes([PROMPT] * 3, [done_all, stuck_after_one, out_of_order])
+    assert outcomes[("start", "microwave")] == {"reached": 3, "passed": 3}  # kettle-first matches microwave later
+    assert outcomes[("microwave", "kettle")] == {"reached": 3, "passed": 1}
+    assert outcomes[("kettle", "light_switch")] == {"reached": 1, "passed": 1}
+    assert outcomes[("light_switch", "slide_cabinet")] == {"reached": 1, "passed": 1}
+    demos = demonstrated_transitions([PROMPT, ("kettle", "microwave"), ("microwave", "kettle")])
+    assert demos[("microwave", "kettle")] == 2 and demos[("start", "kettle")] == 1 and ("kettle", "light_switch") in demos
 
 
 def test_summary_over_rollouts_of_two_prompts():

@@ -77,6 +77,10 @@ sat:
   # 20 rollouts: same / cross x1 / cross x1.5 = 51.2 / 49.4 / 52.5 against 48.8 / 43.8 / 43.8 with
   # robot lists only; all retold lists (share 1.0) 36.9 / 40.0 / 39.4 (docs/lab/sat-lab.md).
   imagined_share: 0.5
+  # On the e7cb3c7 run's z (validation orders, 20 rollouts): at lr 1e-4 the loss was still falling
+  # at the last step (0.060) and the sphere prompt scored 33.8 / 31.2; at 1e-3 (loss 0.034) 50.0 /
+  # 46.9, the robot prompt 46.9 against 45.6 (docs/lab/sat-lab.md).
+  lr: 1.0e-3
 policy:
   obs: state
   # The policy lab's recipe (docs/lab/policy-lab.md): an MLP denoiser (3 x 512) predicting the

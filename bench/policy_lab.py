@@ -33,8 +33,9 @@ import numpy as np
 import torch
 
 from xskill.config import Profile, load_profile
-from xskill.eval.metrics import demonstrated_transitions, summarise_rollouts, transition_outcomes, transitions
+from xskill.eval.metrics import summarise_rollouts
 from xskill.eval.rollout import ObservationSpec, TaskSkill, rollout, where_stopped
+from xskill.eval.transitions import demonstrated_transitions, transition_outcomes, transitions
 from xskill.io.tables import EpisodeRecord
 from xskill.sim.kitchen import CONTROL_TIMESTEP, KitchenEnv
 from xskill.stages.collect import demonstrate_slot, plan_slots

@@ -6,14 +6,13 @@ import pytest
 from xskill.eval.metrics import (
     bootstrap_over_seeds,
     bootstrap_pooled,
-    demonstrated_transitions,
     in_order_completed,
     interval,
     pooled_summary,
     scores_by_order,
     summarise_rollouts,
-    transition_outcomes,
 )
+from xskill.eval.transitions import demonstrated_transitions, transition_outcomes
 
 PROMPT = ("microwave", "kettle", "light_switch", "slide_cabinet")
 

@@ -31,36 +31,6 @@ def summarise_rollouts(prompted: Sequence[Sequence[str]], completed: Sequence[Se
     }
 
 
-START = "start"  # the transition into an order's first sub-task starts from the initial pose
-
-
-def transitions(order: Sequence[str]) -> list[tuple[str, str]]:
-    """An order's (done, next) pairs, the first from the start pose: a > b > c -> (start, a), (a, b), (b, c)."""
-    return list(zip([START, *order[:-1]], order, strict=True))
-
-
-def demonstrated_transitions(orders: Sequence[Sequence[str]]) -> dict[tuple[str, str], int]:
-    """How many demonstrations perform each transition."""
-    counts: dict[tuple[str, str], int] = {}
-    for order in orders:
-        for pair in transitions(order):
-            counts[pair] = counts.get(pair, 0) + 1
-    return counts
-
-
-def transition_outcomes(prompted: Sequence[Sequence[str]], completed: Sequence[Sequence[str]]) -> dict[tuple[str, str], dict[str, int]]:
-    """Per transition of the prompted orders: the rollouts that reached it (everything before it
-    done in order) and those that then did its next sub-task in order ("passed")."""
-    outcomes: dict[tuple[str, str], dict[str, int]] = {}
-    for p, c in zip(prompted, completed, strict=True):
-        matched = in_order_completed(p, c)
-        for k, pair in enumerate(transitions(p)[: matched + 1]):
-            counts = outcomes.setdefault(pair, {"reached": 0, "passed": 0})
-            counts["reached"] += 1
-            counts["passed"] += int(k < matched)
-    return outcomes
-
-
 # Intervals: a 95 % percentile bootstrap of the pooled score (the mean over orders of each order's
 # mean score). Within each order the prompts are resampled, then the rollouts within each drawn
 # prompt: rollouts that share a prompt are not independent, so the prompt is the outer unit. Orders

@@ -105,5 +105,7 @@ policy:
 eval:
   max_steps: 480
   rollouts: 50
-  # the sphere videos are paired re-renders: the sphere-tracked diagnostic can run
-  tracked_cross: true
+  # The sphere videos are paired re-renders, so the sphere-tracked diagnostic can run. 20 rollouts
+  # per prompt: it only has to tell its score from tracked's, and its rollouts fail to the step
+  # limit (at 50 it was a fifth of evaluate).
+  tracked_cross_rollouts: 20

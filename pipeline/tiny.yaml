@@ -58,4 +58,4 @@ policy:
 eval:
   max_steps: 480
   rollouts: 2
-  tracked_cross: true  # as kitchen
+  tracked_cross_rollouts: 2  # as kitchen

@@ -217,7 +217,8 @@ def test_evaluate_on_ray_gives_the_same_rollouts(tiny_run):
     run, _ = tiny_run
     local = pq.read_table(run / "evaluate" / "rollouts.parquet").to_pylist()
     result = runner.invoke(app, ["evaluate", "--run", "tiny", "--runs-dir", str(run.parent), "--set", "engine.executor=ray",
-                                 "--set", "eval.rollouts=1"], catch_exceptions=False)
+                                 "--set", "eval.rollouts=1", "--set", "eval.tracked_cross_rollouts=1"],
+                           catch_exceptions=False)
     ray.shutdown()
     assert result.exit_code == 0, result.output
     on_ray = pq.read_table(run / "evaluate" / "rollouts.parquet").to_pylist()

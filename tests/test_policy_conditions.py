@@ -61,3 +61,24 @@ def test_tracked_prompt_follows_the_rollout_forward_only():
 def test_policy_condition_is_validated():
     with pytest.raises(ValueError, match="one condition entry per task"):
         policy("task", z_dim=2)
+
+
+def test_the_diagnostic_gets_its_own_rollout_count_and_no_viewer_frames():
+    from pathlib import Path
+
+    from xskill.config import load_profile
+    from xskill.stages.evaluate import plan_jobs
+
+    profile = load_profile("kitchen", ["eval.rollouts=30", "eval.batch=25", "eval.tracked_cross_rollouts=7",
+                                       "eval.record_frames=1"])
+    prompts = [{"id": p, "tasks": ("kettle",)} for p in ("p0", "p1")]
+    jobs = plan_jobs(profile, prompts, (Path("policy.pt"), Path("sat.pt")))
+    seeds = {(j.prompt_id, j.condition): [] for j in jobs}
+    for job in jobs:
+        seeds[job.prompt_id, job.condition] += job.seeds
+    assert seeds["p0", "same"] == list(range(30)) and seeds["p1", "cross_x1.5"] == list(range(30))
+    assert seeds["p0", "tracked_cross"] == seeds["p1", "tracked_cross"] == list(range(7))
+    framed = {(j.prompt_id, j.condition) for j in jobs if j.record_frames}
+    assert framed == {("p0", c) for c in ("same", "cross_x1", "cross_x1.5", "tracked")}
+    off = plan_jobs(load_profile("kitchen", ["eval.tracked_cross_rollouts=0"]), prompts, (Path("a"), Path("b")))
+    assert "tracked_cross" not in {j.condition for j in off}

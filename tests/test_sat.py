@@ -85,6 +85,25 @@ def test_a_demo_encoded_once_reads_as_one_per_state(layout):
     torch.testing.assert_close(alone, shared[2:3], rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("layout", ["joint", "cross"])
+def test_side_by_side_rollouts_read_sat_in_one_call_as_each_alone(layout):
+    """evaluate's parallel rollouts read SAT in one batched call: each rollout gets the z its own
+    prompt gives it alone, not another rollout's."""
+    from xskill.eval.rollout import SatSkill, skill_conditions
+
+    torch.manual_seed(0)
+    sat = tiny_sat(layout=layout)
+    rng = np.random.default_rng(0)
+    skills = [SatSkill(sat, rng.normal(size=(30 + 10 * i, 8)).astype(np.float32)) for i in range(3)]
+    for skill in skills:
+        skill.start(rng)
+    obs = {"qpos": torch.randn(3, 9), "object_qpos": torch.randn(3, 21)}
+    batched = skill_conditions(skills, obs, [[], [], []])
+    alone = torch.cat([skill({k: v[b : b + 1] for k, v in obs.items()}, []) for b, skill in enumerate(skills)])
+    torch.testing.assert_close(batched, alone, rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(batched[0], batched[1])
+
+
 def test_demo_chunk_batches_hold_few_demos_and_every_state_once():
     from xskill.data.windows import SkillAlignmentSamples
 

@@ -253,9 +253,10 @@ class EvalParams(Section):
     seed: int = Field(0, ge=0, description="rollout r uses seed + r (the paper: seeds 0-49)")
     record_frames: int = Field(1, ge=0, description="rollouts per condition rendered for the viewer (of the first test prompt)")
     batch: int = Field(25, ge=1, description="rollouts a worker runs side by side, their policy calls batched")
-    tracked_cross: bool = Field(
-        False, description="also roll out tracked_cross, a diagnostic that needs paired videos: the human prompt's own "
-        "z at the frame the robot tracker picks (splits 'the human z sit elsewhere' from 'SAT misreads them')")
+    tracked_cross_rollouts: int = Field(
+        0, ge=0, description="rollouts per prompt of tracked_cross (0: not run), a diagnostic that needs paired videos: "
+        "the human prompt's own z at the frame the robot tracker picks (splits 'the human z sit elsewhere' from 'SAT "
+        "misreads them'); no viewer frames")
 
 
 class Profile(Section):

@@ -111,6 +111,17 @@ class NoSkill:
 SkillSource = SatSkill | TaskSkill | TrackedPromptSkill | NoSkill
 
 
+@torch.no_grad()
+def skill_conditions(skills: Sequence[SkillSource], obs: dict[str, torch.Tensor],
+                     completed: Sequence[Sequence[str]]) -> torch.Tensor:
+    """The condition of each rollout at this step (B, D) from its skill source; obs (B, ...) per key.
+    Rollouts whose SAT is one model read it in one batched call (each its own encoded prompt)."""
+    if all(isinstance(s, SatSkill) and s.sat is skills[0].sat for s in skills):
+        return skills[0].sat.read(obs, torch.cat([s.demo for s in skills]))
+    return torch.cat([skill({k: v[b : b + 1] for k, v in obs.items()}, done)
+                      for b, (skill, done) in enumerate(zip(skills, completed, strict=True))])
+
+
 @dataclass
 class RolloutRecord:
     qpos: list = field(default_factory=list)
@@ -207,8 +218,9 @@ def rollouts(
     step = 0
     while step < max_steps and live:
         stacked = [_stack(histories[i]) for i in live]
-        z = torch.cat([skills[i]({k: v[:, -1] for k, v in st.items()}, completed[i]) for i, st in zip(live, stacked, strict=True)])
         batch = {k: torch.cat([st[k] for st in stacked]) for k in stacked[0]}
+        z = skill_conditions([skills[i] for i in live], {k: v[:, -1] for k, v in batch.items()},
+                             [completed[i] for i in live])
         noise = [generators[i] for i in live]
         if ensembles[0] is None:
             chunks = policy.predict_action(batch, z, generator=noise).numpy()

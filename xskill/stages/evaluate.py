@@ -10,8 +10,8 @@ conditions follow the policy's `policy.condition`:
               resampled to 1/s of its frames and re-embedded.
               tracked: a control without SAT, the robot prompt's own z at the prompt frame
               nearest the current state (moving forward only, so in step with the rollout).
-              tracked_cross (eval.tracked_cross, a diagnostic that needs paired videos): the
-              human prompt's own z at the frame the robot tracker picks.
+              tracked_cross (a diagnostic that needs paired videos, eval.tracked_cross_rollouts
+              rollouts per prompt): the human prompt's own z at the frame the robot tracker picks.
 - task        task: the policy is given the first prompted sub-task not yet completed (what a
               perfect skill channel would give; no video, no SAT).
 - none        none: an unconditioned policy (the prompt cannot reach it).
@@ -71,7 +71,7 @@ class RolloutJob:
 def condition_names(profile: Profile) -> list[str]:
     if profile.policy.condition == "z":
         return (["same"] + [f"cross_x{speed:g}" for speed in profile.eval.speeds] + ["tracked"]
-                + (["tracked_cross"] if profile.eval.tracked_cross else []))
+                + (["tracked_cross"] if profile.eval.tracked_cross_rollouts else []))
     return [profile.policy.condition]
 
 
@@ -158,9 +158,9 @@ def prompt_skills(ctx: StageContext, split: str = "prompt") -> list[dict]:
                 source = ArrayFrameSource([frames[speed_up(len(frames), speed)]])
                 z = embed_source(skill_model, source, profile.skill, profile.augment, torch.device("cpu"), "human")[0]
             entry[f"cross_x{speed:g}"] = z
-        if profile.eval.tracked_cross:
+        if profile.eval.tracked_cross_rollouts:
             if human.length != robot.length:
-                raise StageFailed(f"evaluate: eval.tracked_cross needs paired videos, but prompt {robot.id}'s human video "
+                raise StageFailed(f"evaluate: eval.tracked_cross_rollouts needs paired videos, but prompt {robot.id}'s human video "
                                   f"has {human.length} steps and its robot episode {robot.length}")
             human_index = stores["human"].get_episode(human.index, ["source_index"])["source_index"]
             entry["tracked_cross"] = z_at_control_steps(z_stores["human"].get_episode(human.index)["z"], human_index,
@@ -173,22 +173,26 @@ def prompt_skills(ctx: StageContext, split: str = "prompt") -> list[dict]:
 
 def plan_jobs(profile: Profile, prompts: list[dict], models: tuple[Path, Path]) -> list[RolloutJob]:
     """Per prompt and condition, its seeds in groups of eval.batch; only the first prompt's first
-    eval.record_frames rollouts of each condition are rendered for the viewer. models: the policy's
-    and SAT's checkpoints."""
-    seeds = [profile.eval.seed + r for r in range(profile.eval.rollouts)]
+    eval.record_frames rollouts of each condition but the diagnostic are rendered for the viewer.
+    models: the policy's and SAT's checkpoints."""
     jobs = []
     for p, prompt in enumerate(prompts):
         for condition in condition_names(profile):
+            diagnostic = condition == "tracked_cross"  # fewer rollouts, no frames: it only has to tell 0 from tracked
+            count = profile.eval.tracked_cross_rollouts if diagnostic else profile.eval.rollouts
+            seeds = [profile.eval.seed + r for r in range(count)]
             for start in range(0, len(seeds), profile.eval.batch):
                 jobs.append(RolloutJob(
                     condition=condition, prompt_id=prompt["id"],
                     prompt_embodiment="human" if condition.startswith("cross") or condition == "tracked_cross" else "robot",
                     prompted=prompt["tasks"], seeds=tuple(seeds[start : start + profile.eval.batch]),
                     prompt_z=prompt.get(condition), prompt_obs=prompt.get(f"{condition}_obs"),
-                    record_frames=max(profile.eval.record_frames - start, 0) if p == 0 else 0,
+                    record_frames=max(profile.eval.record_frames - start, 0) if p == 0 and not diagnostic else 0,
                     models=models, profile=profile,
                 ))
-    return jobs
+    # The diagnostic's rollouts fail to the step limit, the longest jobs: started first, the
+    # workers' last jobs are short ones and they finish together.
+    return sorted(jobs, key=lambda job: job.condition != "tracked_cross")
 
 
 def run(ctx: StageContext) -> dict:

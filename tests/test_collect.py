@@ -20,6 +20,26 @@ def test_test_and_validation_orders_only_in_their_prompt_sets():
     assert len({s.episode_id for s in slots}) == len(slots)
 
 
+@pytest.mark.parametrize("sampler", ["random", "even_transitions"])
+def test_training_orders_never_reserved_and_even_transitions_spread_evenly(sampler):
+    """The even-transitions sampler demonstrates every (done, next) pair about equally often: over
+    150 orders the least and most demonstrated pair differ by a few, where uniform draws leave some
+    pairs with a third of the mean. Neither sampler draws a validation or test order."""
+    from collections import Counter
+
+    from xskill.sim.orders import START, transitions
+
+    profile = load_profile("kitchen", [f"collect.order_sampler={sampler}"])
+    reserved = {tuple(o) for o in profile.collect.held_out_orders + profile.collect.validation_orders}
+    orders = [s.order for s in plan_slots(profile) if s.split == "train"]
+    assert len(orders) == 150 and not set(orders) & reserved
+    pairs = Counter(p for o in orders for p in transitions(o) if p[0] != START)
+    assert len(pairs) == 42  # every ordered pair of the 7 sub-tasks
+    spread = max(pairs.values()) - min(pairs.values())
+    assert spread <= 3 if sampler == "even_transitions" else spread >= 8
+    assert [s.order for s in plan_slots(profile) if s.split == "train"] == orders
+
+
 def test_an_order_cannot_be_both_validation_and_test():
     with pytest.raises(ProfileError, match="share"):
         load_profile("tiny", ["collect.validation_orders=[[microwave, kettle, light_switch, slide_cabinet]]"])

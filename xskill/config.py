@@ -57,6 +57,9 @@ class CollectParams(Section):
     train_episodes: int = Field(12, ge=1)
     prompt_episodes: int = Field(2, ge=0, description="prompt demos per validation and per test order")
     tasks_per_episode: int = Field(4, ge=1, le=7)
+    order_sampler: Literal["random", "even_transitions"] = Field(
+        "random", description="how training orders are drawn: uniformly, or each the least-demonstrated of 32 draws by "
+        "its transitions (done, next), so every pair is demonstrated about equally often")
     held_out_orders: list[list[TaskName]] = Field(
         [["microwave", "kettle", "light_switch", "slide_cabinet"]],
         description="the test orders: evaluate and `xskill report` score them; never trained on, never tuned on")

@@ -6,13 +6,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from xskill.eval.metrics import in_order_completed
-
-START = "start"  # the transition into an order's first sub-task starts from the initial pose
-
-
-def transitions(order: Sequence[str]) -> list[tuple[str, str]]:
-    """An order's (done, next) pairs, the first from the start pose: a > b > c -> (start, a), (a, b), (b, c)."""
-    return list(zip([START, *order[:-1]], order, strict=True))
+from xskill.sim.orders import transitions
 
 
 def demonstrated_transitions(orders: Sequence[Sequence[str]]) -> dict[tuple[str, str], int]:

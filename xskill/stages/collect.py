@@ -26,6 +26,7 @@ from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.io.teleop_log import TeleopLogWriter
 from xskill.sim import kitchen
 from xskill.sim.motion import TeleopVariation
+from xskill.sim.orders import OrderSampler
 from xskill.sim.render import SceneRenderer
 from xskill.sim.teleop import Demonstration, demonstrate
 
@@ -49,18 +50,16 @@ PROMPT_SPLITS = {"validation": "validation_orders", "prompt": "held_out_orders"}
 
 
 def plan_slots(profile: Profile) -> list[Slot]:
-    """Training orders are random draws of `tasks_per_episode` of the seven tasks that are neither a
-    validation nor a test order; the validation and prompt sets hold exactly those orders."""
+    """Training orders are draws (`collect.order_sampler`) of `tasks_per_episode` of the seven tasks
+    that are neither a validation nor a test order; the validation and prompt sets hold exactly those
+    orders."""
     params = profile.collect
     reserved = {tuple(o) for o in params.held_out_orders + params.validation_orders}
     rng = np.random.default_rng(profile.seed)
+    orders = OrderSampler(params.order_sampler, TASK_NAMES, params.tasks_per_episode, reserved, rng)
     slots = []
     for i in range(params.train_episodes):
-        while True:
-            order = tuple(str(t) for t in rng.permutation(TASK_NAMES)[: params.tasks_per_episode])
-            if order not in reserved:
-                break
-        slots.append(Slot(f"train-{i:04d}", order, "train", int(rng.integers(2**31))))
+        slots.append(Slot(f"train-{i:04d}", orders.draw(), "train", int(rng.integers(2**31))))
     for split, key in PROMPT_SPLITS.items():
         for k, order in enumerate(getattr(params, key)):
             for j in range(params.prompt_episodes):

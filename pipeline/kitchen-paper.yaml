@@ -13,6 +13,8 @@ sim:
   max_steps: 480
 collect:
   train_episodes: 600
+  # every (done, next) transition demonstrated about equally often, as in `kitchen`
+  order_sampler: even_transitions
   prompt_episodes: 5
   # Test orders (evaluate, `xskill report`) and validation orders (the labs, the in-training
   # closed-loop checks): never trained on. The paper's order is the first test order; the others were

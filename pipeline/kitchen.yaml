@@ -12,6 +12,11 @@ sim:
   max_steps: 480
 collect:
   train_episodes: 150
+  # Each training order the one of 32 uniform draws whose (done, next) transitions the orders so far
+  # perform least: every transition 10-12 times in 150 orders (uniform: 3-21). Policy lab on the
+  # validation orders, given the true sub-task, two draws: 0.968 / 0.978 against 0.948 / 0.905
+  # uniform, as good as 300 uniform demonstrations (docs/lab/policy-lab.md).
+  order_sampler: even_transitions
   # one prompt demonstration per validation and per test order
   prompt_episodes: 1
   # Test orders (evaluate, `xskill report`) and validation orders (the labs, the in-training

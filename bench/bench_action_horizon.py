@@ -20,8 +20,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from xskill.config import load_profile  # noqa: E402
-from xskill.eval.rollout import ObservationSpec, prompt_skill, rollout_scores  # noqa: E402
-from xskill.sim.kitchen import KitchenEnv  # noqa: E402
+from xskill.eval.rollout import ObservationSpec, prompt_skill, rollout_env, rollout_scores  # noqa: E402
 from xskill.train.policy import load_policy  # noqa: E402
 
 
@@ -38,9 +37,8 @@ def main() -> None:
     orders = profile.collect.validation_orders  # a setting is chosen here: never on the test orders
     if not orders:
         raise SystemExit(f"{args.run}: its profile has no collect.validation_orders to choose the horizon on")
-    envs = [KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
-                       max_steps=profile.eval.max_steps) for _ in range(args.rollouts)]
-    spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
+    envs = [rollout_env(profile) for _ in range(args.rollouts)]
+    spec = ObservationSpec.of(profile)
     seeds = [profile.eval.seed + r for r in range(args.rollouts)]
     for horizon in map(int, args.horizons.split(",")):
         limit = policy.params.pred_horizon - policy.params.obs_horizon + 1

@@ -23,10 +23,9 @@ import torch
 
 from xskill.config import load_profile
 from xskill.data.windows import PolicyWindows
-from xskill.eval.rollout import ObservationSpec, SatSkill, rollouts
+from xskill.eval.rollout import ObservationSpec, SatSkill, rollout_env, rollouts
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
 from xskill.models.sat import SkillAlignmentTransformer
-from xskill.sim.kitchen import KitchenEnv
 from xskill.sim.render import SceneRenderer
 
 Z_DIM = 128
@@ -61,8 +60,7 @@ def main() -> None:
     policy.fit_normalizers(windows.obs, windows.action)
     policy.eval()
     sat = SkillAlignmentTransformer(profile.sat.obs, {k: v.shape[1:] for k, v in obs.items()}, Z_DIM, profile.sat).eval()
-    envs = [KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
-                       max_steps=profile.eval.max_steps) for _ in range(args.side_by_side)]
+    envs = [rollout_env(profile) for _ in range(args.side_by_side)]
     totals: dict[str, float] = defaultdict(float)
     for env in envs:
         env.step = timed(totals, "physics (env.step)", env.step)
@@ -70,7 +68,7 @@ def main() -> None:
     policy.predict_action = timed(totals, "policy calls", policy.predict_action)
     sat.encode_demos = timed(totals, "SAT calls", sat.encode_demos)
     sat.read = timed(totals, "SAT calls", sat.read)
-    spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
+    spec = ObservationSpec.of(profile)
     started = time.perf_counter()
     states = []
     for first in range(0, args.rollouts, args.side_by_side):

@@ -6,7 +6,10 @@
 
 `demos` runs the profile's training slots with physics only (the collect stage's scripted
 operator and retries, no render) and caches them under the lab folder, keyed by the profile's
-sim, collect and seed. `train` trains the project's task-conditioned policy (policy-train's loop
+sim, collect and seed. For a camera policy (`--set policy.obs=image+proprio`) it also renders
+every step once, as the policy reads it (the augment stage's size, centre-cropped), into the
+same cache (keyed by the render settings too); rollouts render only the frames a replanning
+reads. `train` trains the project's task-conditioned policy (policy-train's loop
 and conditioning; `policy.condition` is set to `task`) on those demonstrations, then rolls it
 out on the profile's validation orders and on each sub-task of the first of them alone from the
 start pose, with the profile's evaluation noise, seeds and step limit. It never rolls out the test
@@ -34,10 +37,11 @@ import torch
 
 from xskill.config import Profile, load_profile
 from xskill.eval.metrics import summarise_rollouts
-from xskill.eval.rollout import ObservationSpec, TaskSkill, rollout, where_stopped
+from xskill.eval.rollout import ObservationSpec, TaskSkill, camera_view, rollout, rollout_env, where_stopped
 from xskill.eval.transitions import demonstrated_transitions, transition_outcomes, transitions
 from xskill.io.tables import EpisodeRecord
-from xskill.sim.kitchen import CONTROL_TIMESTEP, KitchenEnv
+from xskill.sim.kitchen import CONTROL_TIMESTEP, load_render_model
+from xskill.sim.render import SceneRenderer
 from xskill.stages.collect import demonstrate_slot, plan_slots
 from xskill.stages.inputs import demonstration_episode
 from xskill.stages.policy_train import with_condition
@@ -49,10 +53,16 @@ STATE_KEYS = ("qpos", "object_qpos")
 
 
 def demo_key(profile: Profile) -> str:
-    """What the demonstrations depend on: the seed, the simulator and the collect settings."""
+    """What the demonstrations depend on: the seed, the simulator and the collect settings (and for
+    a camera policy, the frames' size and crop)."""
     identity = {"seed": profile.seed, "sim": profile.sim.model_dump(mode="json"),
                 "collect": profile.collect.model_dump(mode="json")}
+    if ObservationSpec.of(profile).camera:
+        identity["camera"] = profile.augment.model_dump(mode="json", include={"size", "crop"})
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
+
+
+_RENDERER = []  # one per worker process
 
 
 def _demonstrate(job) -> dict | None:
@@ -60,7 +70,13 @@ def _demonstrate(job) -> dict | None:
     demo, _ = demonstrate_slot(slot, profile)
     if demo is None:
         return None
-    return {"order": list(slot.order), "task_ends": demo.task_ends, **{k: getattr(demo, k) for k in DEMO_KEYS}}
+    out = {"order": list(slot.order), "task_ends": demo.task_ends, **{k: getattr(demo, k) for k in DEMO_KEYS}}
+    spec = ObservationSpec.of(profile)
+    if spec.camera:
+        if not _RENDERER:
+            _RENDERER.append(SceneRenderer(load_render_model(), profile.sim.render_size, profile.sim.camera))
+        out["image"] = camera_view(_RENDERER[0].render_states(demo.sim_state), spec)
+    return out
 
 
 def make_demos(profile: Profile, lab: Path) -> Path:
@@ -84,20 +100,29 @@ def make_demos(profile: Profile, lab: Path) -> Path:
         tmp, lengths=np.array([len(d["action"]) for d in demos]),
         meta=np.array(json.dumps({"orders": [d["order"] for d in demos], "task_ends": [d["task_ends"] for d in demos],
                                   "seconds": seconds})),
-        **{k: np.concatenate([d[k] for d in demos]).astype(np.float32) for k in DEMO_KEYS})
+        **{k: np.concatenate([d[k] for d in demos]).astype(np.float32) for k in DEMO_KEYS},
+        **({"image": np.concatenate([d["image"] for d in demos])} if "image" in demos[0] else {}))
     os.replace(tmp, path)
     return path
 
 
 def load_demos(path: Path, fps: float) -> tuple[list[EpisodeRecord], list[dict]]:
-    """The cached demonstrations as policy-train's inputs: episode records and episodes."""
+    """The cached demonstrations as policy-train's inputs: episode records and episodes (with the
+    camera frames as obs "image" when the cache has them)."""
     with np.load(path, allow_pickle=False) as data:
         meta = json.loads(str(data["meta"]))
         bounds = np.concatenate([[0], np.cumsum(data["lengths"])])
         arrays = {k: data[k] for k in DEMO_KEYS}
-    pairs = [demonstration_episode(i, order, ends, {k: v[bounds[i] : bounds[i + 1]] for k, v in arrays.items()}, fps)
-             for i, (order, ends) in enumerate(zip(meta["orders"], meta["task_ends"], strict=True))]
-    return [record for record, _ in pairs], [episode for _, episode in pairs]
+        images = data["image"] if "image" in data else None
+    records, episodes = [], []
+    for i, (order, ends) in enumerate(zip(meta["orders"], meta["task_ends"], strict=True)):
+        part = slice(bounds[i], bounds[i + 1])
+        record, episode = demonstration_episode(i, order, ends, {k: v[part] for k, v in arrays.items()}, fps)
+        if images is not None:
+            episode["obs"]["image"] = images[part]
+        records.append(record)
+        episodes.append(episode)
+    return records, episodes
 
 
 def transition_rows(order: list[str], done: list[list[str]], stops: list[dict], demos: dict) -> dict:
@@ -118,9 +143,8 @@ def transition_rows(order: list[str], done: list[list[str]], stops: list[dict], 
 def evaluate(policy, profile: Profile, orders: list[list[str]], rollouts: int, demos: dict) -> dict:
     """Rollouts of each prompted order: the summary, where every failed rollout stopped, and per
     transition (demos: how many training demonstrations perform each) how often it was passed."""
-    env = KitchenEnv(render_size=None, init_noise=profile.sim.init_noise, obs_noise=profile.eval.obs_noise,
-                     max_steps=profile.eval.max_steps)
-    spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
+    env = rollout_env(profile)
+    spec = ObservationSpec.of(profile)
     results = {}
     for order in orders:
         started, done, stops = time.perf_counter(), [], []
@@ -146,7 +170,8 @@ def train(args) -> None:
     records, episodes = load_demos(make_demos(profile, args.lab), 1.0 / CONTROL_TIMESTEP)
     episodes, tasks = with_condition(records, episodes, "task")
     # What the policy sees: its encoder reads only the keys it was trained on (rollouts offer all)
-    episodes = [ep | {"obs": {k: ep["obs"][k] for k in args.obs_keys}} for ep in episodes]
+    keys = ["image", "qpos"] if ObservationSpec.of(profile).camera else args.obs_keys
+    episodes = [ep | {"obs": {k: ep["obs"][k] for k in keys}} for ep in episodes]
     workdir = args.lab / "train" / args.name
     started = time.perf_counter()
 

@@ -99,3 +99,35 @@ def test_rollouts_side_by_side_act_as_each_alone():
         assert len(batched.action) == 16
         np.testing.assert_allclose(np.array(batched.action), np.array(one.action), atol=1e-4)
     assert not np.allclose(together[0].action[0], together[1].action[0])  # each seed its own noise
+
+
+def test_a_camera_rollout_renders_only_the_frames_a_replanning_reads_and_reads_the_true_ones():
+    import torch
+
+    from xskill.eval.rollout import rollouts
+
+    torch.manual_seed(0)
+    params = PolicyParams(obs="image+proprio", image_encoder="conv3", image_feature=8, condition="task", network="mlp",
+                          mlp_width=32, mlp_depth=2, pred_horizon=8, action_horizon=4, prediction="sample")
+    size, steps = 48, 12
+    policy = SkillConditionedDiffusionPolicy({"image": (size, size, 3), "qpos": (9,)}, 9, 1, params, [TASK])
+    qpos = np.random.default_rng(0).normal(0, 0.3, (64, 9)).astype(np.float32)
+    policy.fit_normalizers({"qpos": qpos}, qpos[:, None, :].repeat(8, axis=1))
+    policy.eval()
+    read = []  # the images of every replanning, (rollouts, obs_horizon, S, S, 3)
+    predict = policy.predict_action
+    policy.predict_action = lambda obs, z, **kw: read.append(obs["image"].numpy()) or predict(obs, z, **kw)
+    env = KitchenEnv(render_size=size, max_steps=steps, image_every_step=False)
+    renders = []
+    render = env.render
+    env.render = lambda: renders.append(env.steps) or render()
+    spec = ObservationSpec("image+proprio", size, size)
+    (_, record), = rollouts([env], policy, [TaskSkill(policy, [TASK])], spec, [0], steps)
+    # replanning at steps 0, 4, 8 reads steps (0, 0), (3, 4), (7, 8): rendered once each, nothing else
+    assert renders == [0, 3, 4, 7, 8]  # none after the last replanning (at 12 the step limit ends it)
+    assert len(read) == 3
+    truth = KitchenEnv(render_size=size)
+    for images, (older, newer) in zip(read, [(0, 0), (3, 4), (7, 8)], strict=True):
+        for image, t in zip(images[0], (older, newer), strict=True):
+            truth.set_sim_state(record.sim_state[t])
+            np.testing.assert_array_equal(image, truth.render())

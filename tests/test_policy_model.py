@@ -4,6 +4,7 @@ import torch
 
 from xskill.config import PolicyParams
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
+from xskill.models.obs_encoder import random_shift
 from xskill.models.resnet import ResNet18
 from xskill.models.unet1d import ConditionalUnet1D
 from xskill.train.checkpoint import load_checkpoint
@@ -39,6 +40,39 @@ def test_image_policy_takes_uint8_images_and_proprio():
     loss = policy.compute_loss(obs, torch.randn(2, params.pred_horizon, 9), torch.randn(2, 4))
     loss.backward()
     assert policy.obs_encoder.image_net.stem[0].weight.grad is not None
+
+
+def test_conv3_image_policy_learns_through_its_cnn_and_shifts_training_images_only():
+    torch.manual_seed(0)
+    params = PolicyParams(obs="image+proprio", image_encoder="conv3", image_shift=4, image_feature=8, **TINY)
+    policy = SkillConditionedDiffusionPolicy({"image": (64, 64, 3), "qpos": (9,)}, 9, 4, params)
+    assert not any(isinstance(m, ResNet18) for m in policy.modules())
+    obs = {
+        "image": torch.randint(0, 256, (2, params.obs_horizon, 64, 64, 3), dtype=torch.uint8),
+        "qpos": torch.randn(2, params.obs_horizon, 9),
+    }
+    policy.compute_loss(obs, torch.randn(2, params.pred_horizon, 9), torch.randn(2, 4)).backward()
+    assert policy.obs_encoder.image_net.net[0].weight.grad.abs().sum() > 0
+    encoder = policy.obs_encoder
+    encoder.eval()
+    assert torch.equal(encoder(obs), encoder(obs))  # evaluation: the images as they are
+    encoder.train()
+    assert not torch.equal(encoder(obs), encoder(obs))  # training: a fresh shift each call
+
+
+def test_random_shift_moves_each_image_by_its_own_offset_within_the_pad():
+    torch.manual_seed(0)
+    images = torch.arange(16 * 16, dtype=torch.float32).view(1, 1, 16, 16).repeat(32, 3, 1, 1)
+    shifted = random_shift(images, 2)
+    assert shifted.shape == images.shape
+    # the centre pixel of an image moved by (dy, dx) is the original's at (8 + dy, 8 + dx)
+    centre = shifted[:, 0, 8, 8]
+    dy, dx = (centre // 16 - 8).long(), (centre % 16 - 8).long()
+    assert dy.abs().max() <= 2 and dx.abs().max() <= 2
+    assert len({(int(a), int(b)) for a, b in zip(dy, dx, strict=True)}) > 5  # offsets drawn per image
+    for n in range(32):  # inside the frame, the whole image moved by the same offset, every channel
+        expected = images[n, :, 2 + int(dy[n]) : 14 + int(dy[n]), 2 + int(dx[n]) : 14 + int(dx[n])]
+        assert torch.equal(shifted[n, :, 2:14, 2:14], expected)
 
 
 def test_resnet18_uses_group_norm_and_maps_to_out_dim():

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from xskill.config import SatParams
-from xskill.train.sat import split_episodes, train_sat
+from xskill.train.sat import split_episodes, train_sat, varied_skill_lists
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest
 
@@ -41,9 +41,10 @@ def sat_params(**overrides):
     return SatParams(**(base | overrides))
 
 
-def test_sat_learns_to_read_the_skill_list(tmp_path):
+@pytest.mark.parametrize("variation", [{}, {"list_speeds": (0.5, 2.0), "list_dropout": 0.2}], ids=["as-recorded", "varied"])
+def test_sat_learns_to_read_the_skill_list(tmp_path, variation):
     episodes, skills = two_skill_episodes(40)
-    sat, curve, metrics = train_sat(episodes, sat_params(), tmp_path, "cpu", seed=0, prototypes=skills)
+    sat, curve, metrics = train_sat(episodes, sat_params(**variation), tmp_path, "cpu", seed=0, prototypes=skills)
     assert metrics["heldout_episodes"] == 8 and metrics["train_episodes"] == 32
     assert curve.rows[-1]["step"] == 40 * 10
     assert metrics["mse"] < 0.3 * metrics["mean_baseline_mse"]
@@ -77,3 +78,18 @@ def test_sat_resume_continues_the_step_count(tmp_path):
         [r["loss"] for r in resumed.rows], [r["loss"] for r in straight.rows], rtol=1e-5
     )
     assert metrics["heldout_episodes"] == 0
+
+
+def test_varied_skill_lists_replay_each_list_at_its_own_speed_and_thin_it():
+    lists = [np.arange(40, dtype=np.float32)[:, None] * np.ones((1, 4), np.float32) for _ in range(50)]
+    rng = np.random.default_rng(0)
+    assert varied_skill_lists(lists, rng, (1.0, 1.0), 0.0) is lists  # the defaults leave SAT's training as it was
+    twice = varied_skill_lists(lists, rng, (2.0, 2.0), 0.0)
+    np.testing.assert_array_equal(twice[0][:, 0], np.arange(0, 40, 2))  # at 2x every other vector
+    varied = varied_skill_lists(lists, rng, (0.5, 2.0), 0.0)
+    lengths = np.array([len(v) for v in varied])
+    assert lengths.min() < 30 and lengths.max() > 55 and 20 <= lengths.min() and lengths.max() <= 80
+    assert all(np.all(np.diff(v[:, 0]) >= 0) for v in varied)  # time order kept, slow replays repeat vectors
+    thinned = varied_skill_lists(lists, rng, (1.0, 1.0), 0.5)
+    assert 0.4 < np.mean([len(v) for v in thinned]) / 40 < 0.6
+    assert min(len(v) for v in varied_skill_lists(lists[:5], rng, (1.0, 1.0), 0.99)) >= 1

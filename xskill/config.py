@@ -10,10 +10,18 @@ from __future__ import annotations
 
 import difflib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, PositiveInt, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PositiveFloat,
+    PositiveInt,
+    ValidationError,
+    model_validator,
+)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PROFILE_DIR = REPO_ROOT / "pipeline"
@@ -177,11 +185,22 @@ class SkillParams(Section):
     retrieval_queries: int = Field(5000, ge=1, description="human frames sampled for the retrieval metric")
 
 
+# The image path of an 'image+proprio' encoder, shared by the policy and SAT.
+ImageEncoder = Annotated[Literal["resnet18", "conv3"], Field(
+    description="image network (image+proprio): ResNet18 (the paper's) or the skill encoder's three-layer CNN (~3 MMAC "
+    "a 64 px frame against ~0.45 GMAC for ResNet18 at 112 px: a CPU can train it)")]
+ImageShift = Annotated[int, Field(
+    ge=0, description="pixels of random shift on training images (padded by replicating the edge, cropped back at a "
+    "random offset: diffusion_policy's crop recipe); 0: none")]
+
+
 class SatParams(Section):
     """Skill Alignment Transformer."""
 
     obs: Literal["state", "image+proprio"] = Field("state", description="what the state encoder sees")
-    image_feature: int = Field(64, ge=1, description="state feature width (ResNet18 output for images)")
+    image_feature: int = Field(64, ge=1, description="state feature width (the image network's output for images)")
+    image_encoder: ImageEncoder = "resnet18"
+    image_shift: ImageShift = 0
     tokens: int = Field(100, ge=1, description="N_SAT skill tokens per demonstration")
     layout: Literal["joint", "cross"] = Field(
         "joint", description="joint: state and skill tokens in one transformer (the paper's); cross: the demo "
@@ -193,6 +212,11 @@ class SatParams(Section):
         0.0, ge=0, le=1, description="share of robot demos that, each epoch, read an imagined skill list retold from "
         "the human training videos instead of their own (RHyME); 0: robot lists only (the paper's)")
     imagined_segments: int = Field(4, ge=1, description="parts a robot list is cut into for retelling")
+    list_speeds: tuple[PositiveFloat, PositiveFloat] = Field(
+        (1.0, 1.0), description="each epoch, every skill list SAT reads is replayed at a speed drawn log-uniformly "
+        "from this range (2: every other skill vector), as a faster or slower prompt shows it; (1, 1): as recorded")
+    list_dropout: float = Field(0.0, ge=0, lt=1, description="each epoch, every skill vector of a list is left out "
+                                "with this probability before the tokens are drawn")
     layers: int = Field(16, ge=1)
     heads: int = Field(4, ge=1)
     ff: int = Field(512, ge=8)
@@ -212,7 +236,9 @@ class PolicyParams(Section):
     condition: Literal["z", "task", "none"] = Field(
         "z", description="z: discovered skills (XSkill); task: the current sub-task, one-hot (upper bound); none: no skill"
     )
-    image_feature: int = Field(64, ge=1, description="ResNet18 output per image")
+    image_feature: int = Field(64, ge=1, description="the image network's output per image")
+    image_encoder: ImageEncoder = "resnet18"
+    image_shift: ImageShift = 0
     obs_range_floor: float = Field(0.2, gt=0, description="smallest range a low-dim obs dimension is normalised by")
     obs_noise: float = Field(0.01, ge=0, description="std of the training-time noise on low-dim observations")
     obs_horizon: int = Field(2, ge=1)

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from xskill.config import Profile
 from xskill.data.frames import center_crop, fit_frames
 from xskill.eval.metrics import in_order_completed, summarise_rollouts
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
@@ -139,12 +140,49 @@ class ObservationSpec:
     image_size: int  # the augment stage's stored side
     crop: int
 
+    @classmethod
+    def of(cls, profile: Profile) -> ObservationSpec:
+        return cls(profile.policy.obs, profile.augment.size, profile.augment.crop)
+
+    @property
+    def camera(self) -> bool:
+        return self.kind == "image+proprio"
+
+
+def rollout_env(profile: Profile) -> KitchenEnv:
+    """A kitchen for rollouts of the profile's policy: the evaluation's observation noise and step
+    limit, and for a camera policy a camera at the render size that `rollouts` renders only at
+    the steps a replanning reads."""
+    camera = ObservationSpec.of(profile).camera
+    return KitchenEnv(render_size=profile.sim.render_size if camera else None, init_noise=profile.sim.init_noise,
+                      obs_noise=profile.eval.obs_noise, max_steps=profile.eval.max_steps, image_every_step=False,
+                      camera=profile.sim.camera)
+
+
+def camera_view(frames: np.ndarray, spec: ObservationSpec) -> np.ndarray:
+    """(N, S, S, 3) rendered frames as the policy reads them: resized as the augment stage stores
+    them, then centre-cropped."""
+    return center_crop(fit_frames(frames, spec.image_size, spec.image_size, "crop"), spec.crop)
+
 
 def policy_observation(obs: dict, spec: ObservationSpec) -> dict[str, np.ndarray]:
-    if spec.kind == "image+proprio":
-        image = center_crop(fit_frames(obs["image"][None], spec.image_size, spec.image_size, "crop"), spec.crop)[0]
+    """What the policy reads of an env observation; a camera frame of None (a step no replanning
+    reads, left unrendered) becomes a blank frame."""
+    if spec.camera:
+        if obs.get("image") is None:
+            image = np.zeros((spec.crop, spec.crop, 3), np.uint8)
+        else:
+            image = camera_view(obs["image"][None], spec)[0]
         return {"image": image, "qpos": obs["qpos"].astype(np.float32)}
     return {"qpos": obs["qpos"].astype(np.float32), "object_qpos": obs["object_qpos"].astype(np.float32)}
+
+
+def _observe(env: KitchenEnv, obs: dict, spec: ObservationSpec, read: bool) -> dict[str, np.ndarray]:
+    """The policy's view of this step. A camera frame costs more than the physics step, so it is
+    rendered only when a replanning will read this step (`read`)."""
+    if spec.camera and "image" not in obs:
+        obs = obs | {"image": env.render() if read else None}
+    return policy_observation(obs, spec)
 
 
 class TemporalEnsemble:
@@ -206,7 +244,8 @@ def rollouts(
     generators = [torch.Generator().manual_seed(seed) for seed in seeds]
     obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds, strict=True)]
     obs_horizon = policy.params.obs_horizon
-    histories = [deque([policy_observation(o, obs_spec)] * obs_horizon, maxlen=obs_horizon) for o in obs]
+    histories = [deque([_observe(env, o, obs_spec, read=True)] * obs_horizon, maxlen=obs_horizon)
+                 for env, o in zip(envs, obs, strict=True)]
     for skill, rng in zip(skills, rngs, strict=True):
         skill.start(rng)
     records = [RolloutRecord() for _ in range(count)]
@@ -229,7 +268,11 @@ def rollouts(
             chunks = np.stack([ensembles[i].action(step, plan)[None] for i, plan in zip(live, plans, strict=True)])
         ended = False
         stepping = list(live)
-        for offset in range(chunks.shape[1]):
+        executed = chunks.shape[1]
+        replans = step + executed < max_steps
+        for offset in range(executed):
+            # the next replanning, if any, reads the last obs_horizon observations of this chunk
+            read = replans and offset >= executed - obs_horizon
             for row, i in enumerate(live):
                 if i not in stepping:
                     continue
@@ -240,7 +283,7 @@ def rollouts(
                     record.z_pred.append(z[row].numpy())
                 record.sim_state.append(env.get_sim_state())
                 obs[i], _, _, truncated, info = env.step(action)
-                histories[i].append(policy_observation(obs[i], obs_spec))
+                histories[i].append(_observe(env, obs[i], obs_spec, read))
                 new = info["completed"][len(completed[i]):]
                 record.completion_steps += [step + 1] * len(new)
                 completed[i] = list(info["completed"])

@@ -60,7 +60,8 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         if params.relative_actions and self.obs_shapes.get(RELATIVE_TO) != (action_dim,):
             raise ValueError(f"policy.relative_actions needs a '{RELATIVE_TO}' observation with one entry per action "
                              f"dimension ({action_dim}); got {self.obs_shapes.get(RELATIVE_TO)}")
-        self.obs_encoder = make_obs_encoder(params.obs, self.obs_shapes, params.image_feature)
+        self.obs_encoder = make_obs_encoder(params.obs, self.obs_shapes, params.image_feature,
+                                            params.image_encoder, params.image_shift)
         self.action_normalizer = MinMaxNormalizer(action_dim)
         cond_dim = params.obs_horizon * self.obs_encoder.out_dim + z_dim
         if params.network == "mlp":

@@ -99,7 +99,8 @@ class SkillAlignmentTransformer(nn.Module):
         self.params = params
         self.feature_dim = feature_dim
         width = z_dim
-        self.obs_encoder = make_obs_encoder(obs_kind, self.obs_shapes, feature_dim)
+        self.obs_encoder = make_obs_encoder(obs_kind, self.obs_shapes, feature_dim, params.image_encoder,
+                                            params.image_shift)
         self.state_projection = nn.Linear(self.obs_encoder.out_dim, width)
         self.skill_projection = nn.Linear(z_dim, width)
         layer = nn.TransformerEncoderLayer(

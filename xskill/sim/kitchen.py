@@ -12,6 +12,8 @@ import gymnasium
 import mujoco
 import numpy as np
 
+from xskill.config import CameraParams
+
 CONTROL_TIMESTEP = 0.08  # 40 physics steps of 0.002 s: 12.5 Hz, as in D4RL / Gymnasium-Robotics
 FRAME_SKIP = 40
 MAX_STEPS = 280
@@ -191,18 +193,24 @@ class KitchenEnv(gymnasium.Env):
         init_noise: float = 0.01,
         obs_noise: float = 0.0,
         max_steps: int = MAX_STEPS,
+        image_every_step: bool = True,
+        camera: CameraParams | None = None,
     ):
+        """render_size: the camera's side (None: no camera); image_every_step: every observation carries
+        the camera frame (False: none does, and a caller renders the frames it reads with `render`);
+        camera: where it looks (None: the default view, the profiles' `sim.camera`)."""
         self.model = load_env_model()
         self.data = mujoco.MjData(self.model)
         self.init_noise = init_noise
         self.obs_noise = obs_noise
         self.max_steps = max_steps
         self.render_size = render_size
+        self.image_every_step = image_every_step
         self._renderer = None
         if render_size is not None:
             from xskill.sim.render import SceneRenderer
 
-            self._renderer = SceneRenderer(load_render_model(), render_size)
+            self._renderer = SceneRenderer(load_render_model(), render_size, camera or CameraParams())
         self._ee_site = self.model.site(END_EFFECTOR_SITE).id
         self._ctrl_low, self._ctrl_high = self.model.actuator_ctrlrange.T.copy()
         self._max_step_change = JOINT_VELOCITY_LIMITS * CONTROL_TIMESTEP
@@ -217,7 +225,7 @@ class KitchenEnv(gymnasium.Env):
             "ee_quat": gymnasium.spaces.Box(-1.0, 1.0, (4,), np.float64),
             "object_qpos": gymnasium.spaces.Box(-np.inf, np.inf, (21,), np.float64),
         }
-        if render_size is not None:
+        if render_size is not None and image_every_step:
             spaces["image"] = gymnasium.spaces.Box(0, 255, (render_size, render_size, 3), np.uint8)
         self.observation_space = gymnasium.spaces.Dict(spaces)
 
@@ -301,7 +309,7 @@ class KitchenEnv(gymnasium.Env):
             "ee_quat": ee_quat,
             "object_qpos": object_qpos,
         }
-        if self._renderer is not None:
+        if self._renderer is not None and self.image_every_step:
             obs["image"] = self._renderer.render_state(self.get_sim_state())
         return obs
 

@@ -39,7 +39,7 @@ from xskill.data.sources import ArrayFrameSource
 from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.eval.metrics import in_order_completed, pooled_summary
 from xskill.eval.results import results_table
-from xskill.eval.rollout import ObservationSpec, prompt_skill, rollouts
+from xskill.eval.rollout import ObservationSpec, prompt_skill, rollout_env, rollouts
 from xskill.io.episode_store import EpisodeStore
 from xskill.stages.inputs import (
     augmented_stores,
@@ -81,20 +81,19 @@ _ENVS: dict[tuple, object] = {}
 
 def run_rollouts(job: RolloutJob) -> list[dict]:
     """A job's rollouts in a worker; models and envs are loaded once per worker process."""
-    from xskill.sim.kitchen import KitchenEnv, load_render_model
+    from xskill.sim.kitchen import load_render_model
     from xskill.sim.render import SceneRenderer
 
     if job.models not in _MODELS:
         _MODELS[job.models] = (load_policy(job.models[0]), load_sat(job.models[1]))
     policy, sat = _MODELS[job.models]
     profile = job.profile
-    image_obs = profile.policy.obs == "image+proprio"
-    env_key = (profile.sim.render_size if image_obs else None, profile.sim.init_noise, profile.eval.obs_noise)
+    env_key = (profile.policy.obs, profile.sim.render_size, profile.sim.init_noise, profile.eval.obs_noise,
+               profile.eval.max_steps)
     envs = _ENVS.setdefault(env_key, [])
     while len(envs) < len(job.seeds):
-        envs.append(KitchenEnv(render_size=env_key[0], init_noise=env_key[1], obs_noise=env_key[2],
-                               max_steps=profile.eval.max_steps))
-    spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
+        envs.append(rollout_env(profile))
+    spec = ObservationSpec.of(profile)
     skills = [prompt_skill(policy, job.prompted, job.prompt_z, job.prompt_obs, sat) for _ in job.seeds]
     done = rollouts(envs[: len(job.seeds)], policy, skills, spec, job.seeds, profile.eval.max_steps,
                     [job.prompted] * len(job.seeds))

@@ -14,7 +14,7 @@ import numpy as np
 from xskill.config import Profile
 from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
-from xskill.eval.rollout import ObservationSpec, prompt_skill, rollout_scores
+from xskill.eval.rollout import ObservationSpec, prompt_skill, rollout_env, rollout_scores
 from xskill.io.tables import EpisodeRecord, subtask_labels
 from xskill.stages.inputs import robot_episodes, task_vocabulary, write_trained_on
 from xskill.train.checkpoint import pick_device
@@ -53,16 +53,13 @@ class ClosedLoopCheck:
     _envs: list = field(default_factory=list)
 
     def __call__(self, policy) -> dict[str, float]:
-        from xskill.sim.kitchen import KitchenEnv
-
         profile = self.profile
         seeds = [profile.seed + r for r in range(profile.policy.eval_rollouts)]
         while len(self._envs) < len(seeds):  # the rollouts run side by side, one env each
-            self._envs.append(KitchenEnv(render_size=None, init_noise=profile.sim.init_noise,
-                                         obs_noise=profile.eval.obs_noise, max_steps=profile.eval.max_steps))
+            self._envs.append(rollout_env(profile))
         prompts = [(order, functools.partial(prompt_skill, policy, order, episode["z"], episode["obs"]))
                    for order, episode in self.prompts]
-        spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
+        spec = ObservationSpec.of(profile)
         return rollout_scores(self._envs, policy, prompts, spec, seeds, profile.eval.max_steps)
 
 

@@ -5,7 +5,8 @@ its prediction and the demo's own z_t. The skill tokens are re-drawn every epoch
 them once per episode, so SAT saw a single subset of each demo). The paper's lists are the robot
 demo's own; with `imagined_share` a share of the demos read, each epoch, their list retold from
 the human training videos (`xskill.data.imagined_lists`), so SAT also learns to read the other
-embodiment's z.
+embodiment's z. With `list_speeds` and `list_dropout` each epoch's lists are replayed at random
+speeds and thinned, as a prompt played faster (or shown by a slower demonstrator) gives them.
 Whole episodes are held out, because frames of one episode are near-duplicates: a frame-level
 split would measure memorisation. Checkpoint and resume work as in the policy loop.
 """
@@ -97,11 +98,14 @@ def train_sat(
 
     for epoch in range(step // steps_per_epoch, params.epochs):
         epoch_rng = np.random.default_rng([seed, epoch])
-        skill_tokens = train_set.draw_skill_tokens(params.tokens, epoch_rng)
+        # speeds and dropout from a generator of their own, so without them SAT trains as before
+        vary = functools.partial(varied_skill_lists, rng=np.random.default_rng([seed, epoch, 1]),
+                                 speeds=params.list_speeds, dropout=params.list_dropout)
+        skill_tokens = train_set.draw_skill_tokens(params.tokens, epoch_rng, vary(train_set.z_lists))
         batches = epoch_batches(epoch_rng)
         if retold is not None:  # drawn after the batches, so imagined_share 0 trains as before
             reads_retold = epoch_rng.random(len(train_ids)) < params.imagined_share
-            retold_tokens = train_set.draw_skill_tokens(params.tokens, epoch_rng, retold)
+            retold_tokens = train_set.draw_skill_tokens(params.tokens, epoch_rng, vary(retold))
             skill_tokens = np.where(reads_retold[:, None, None], retold_tokens, skill_tokens)
         for indices in batches[step - epoch * steps_per_epoch :]:  # skips what a resumed run already did
             batch = to_torch(train_set.batch(indices, skill_tokens), device)
@@ -125,6 +129,23 @@ def train_sat(
         held_set = SkillAlignmentSamples([episodes[i] for i in held_ids])
         metrics |= evaluate_sat(sat, held_set, train_set.z.mean(axis=0), seed, prototypes)
     return sat, curve, metrics
+
+
+def varied_skill_lists(lists: Sequence[np.ndarray], rng: np.random.Generator, speeds: tuple[float, float],
+                       dropout: float) -> Sequence[np.ndarray]:
+    """Each (L, D) skill list as a prompt at another speed would give it: replayed at a speed drawn
+    log-uniformly from `speeds` (every `speed`-th vector, so 2 keeps half), then each vector left
+    out with probability `dropout` (one is always kept). The lists themselves when neither varies."""
+    if tuple(speeds) == (1.0, 1.0) and dropout == 0:
+        return lists
+    out = []
+    for z_list in lists:
+        speed = float(np.exp(rng.uniform(np.log(speeds[0]), np.log(speeds[1]))))
+        index = np.arange(0, len(z_list), speed).astype(np.int64)
+        keep = rng.random(len(index)) >= dropout
+        keep[rng.integers(len(index))] = True
+        out.append(z_list[index[keep]])
+    return out
 
 
 def sat_loss(sat: SkillAlignmentTransformer, obs: dict[str, torch.Tensor], skill_tokens: torch.Tensor,

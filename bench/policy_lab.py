@@ -40,9 +40,8 @@ from xskill.eval.metrics import summarise_rollouts
 from xskill.eval.rollout import ObservationSpec, TaskSkill, camera_view, rollout, rollout_env, where_stopped
 from xskill.eval.transitions import demonstrated_transitions, transition_outcomes, transitions
 from xskill.io.tables import EpisodeRecord
-from xskill.sim.kitchen import CONTROL_TIMESTEP, load_render_model
-from xskill.sim.render import SceneRenderer
-from xskill.stages.collect import demonstrate_slot, plan_slots
+from xskill.sim.kitchen import CONTROL_TIMESTEP
+from xskill.stages.collect import camera_renderer, demonstrate_slot, plan_slots
 from xskill.stages.inputs import demonstration_episode
 from xskill.stages.policy_train import with_condition
 from xskill.train.policy import train_policy
@@ -62,9 +61,6 @@ def demo_key(profile: Profile) -> str:
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
 
 
-_RENDERER = []  # one per worker process
-
-
 def _demonstrate(job) -> dict | None:
     slot, profile = job
     demo, _ = demonstrate_slot(slot, profile)
@@ -73,9 +69,7 @@ def _demonstrate(job) -> dict | None:
     out = {"order": list(slot.order), "task_ends": demo.task_ends, **{k: getattr(demo, k) for k in DEMO_KEYS}}
     spec = ObservationSpec.of(profile)
     if spec.camera:
-        if not _RENDERER:
-            _RENDERER.append(SceneRenderer(load_render_model(), profile.sim.render_size, profile.sim.camera))
-        out["image"] = camera_view(_RENDERER[0].render_states(demo.sim_state), spec)
+        out["image"] = camera_view(camera_renderer(profile).render_states(demo.sim_state), spec)
     return out
 
 

@@ -70,8 +70,8 @@ def plan_slots(profile: Profile) -> list[Slot]:
 _RENDERERS: dict[tuple, SceneRenderer] = {}
 
 
-def _renderer(profile: Profile) -> SceneRenderer:
-    """One renderer per worker process (a GL context is costly to create)."""
+def camera_renderer(profile: Profile) -> SceneRenderer:
+    """The profile's camera, one renderer per worker process (a GL context is costly to create)."""
     key = (profile.sim.render_size, profile.sim.camera)
     if key not in _RENDERERS:
         _RENDERERS[key] = SceneRenderer(kitchen.load_render_model(), profile.sim.render_size, profile.sim.camera)
@@ -109,7 +109,7 @@ def collect_slot(job: tuple[Slot, Profile, Path]) -> dict:
 
 
 def write_demo_log(path: Path, slot: Slot, demo: Demonstration, profile: Profile) -> None:
-    frames = _renderer(profile).render_states(demo.sim_state)
+    frames = camera_renderer(profile).render_states(demo.sim_state)
     quality = [cv2.IMWRITE_JPEG_QUALITY, profile.collect.jpeg_quality]
     meta = {"episode_id": slot.episode_id, "embodiment": "robot", "fps": 1.0 / kitchen.CONTROL_TIMESTEP,
             "split": slot.split, "tasks": list(slot.order), "seed": demo.seed, "robot": "franka-kitchen-sim"}

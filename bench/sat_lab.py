@@ -1,6 +1,7 @@
 """The SAT lab: the fast inner loop for the Skill Alignment Transformer, on a built run's cached z.
 
     python bench/sat_lab.py train NAME --run runs/kitchen [--set sat.layout=joint ...] [--rollouts 20]
+    python bench/sat_lab.py policy NAME --run runs/kitchen [--set policy.z_jitter=8 ...] [--rollouts 20]
     python bench/sat_lab.py table
 
 `train` trains SAT as sat-train does (the run's robot training episodes and their z, the profile's
@@ -14,9 +15,14 @@
   same / cross at each speed / tracked, as evaluate does on the test orders. The lab never reads
   the test orders.
 
+`policy` trains the other reader of the skill channel instead: the run's z-conditioned policy, as
+policy-train does (the run's robot training episodes and their z, the profile's `policy` section
+with the overrides), and rolls it out on the validation orders with the run's SAT (or `--sat`), so
+a change to how the policy reads z is measured with SAT and the prompts held.
+
 The run needs skill-embed (and policy-train for the rollouts; `--rollouts 0` skips them). Each
 result is one line of `results.jsonl` in the lab folder; `table` prints them as a markdown table.
-A second `train` with the same NAME and settings reuses the checkpoint.
+A second `train` or `policy` with the same NAME and settings reuses the checkpoint.
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ from xskill.data.windows import SkillAlignmentSamples  # noqa: E402
 from xskill.engine.pipeline import StageContext  # noqa: E402
 from xskill.eval.metrics import pooled_summary  # noqa: E402
 from xskill.io.episode_store import EpisodeStore  # noqa: E402
+from xskill.stages import policy_train  # noqa: E402
 from xskill.stages.evaluate import plan_jobs, prompt_skills, run_rollouts  # noqa: E402
 from xskill.stages.inputs import (  # noqa: E402
     augmented_stores,
@@ -64,11 +71,11 @@ def twin_skill_lists(ctx: StageContext, robot_ids: list[str]) -> list[np.ndarray
     return lists
 
 
-def closed_loop(ctx: StageContext, sat_path: Path, rollouts: int) -> dict:
+def closed_loop(ctx: StageContext, policy_path: Path, sat_path: Path, rollouts: int) -> dict:
     """Per condition: the validation orders' pooled score with its interval and per order."""
     profile = ctx.profile.model_copy(update={"eval": ctx.profile.eval.model_copy(
         update={"rollouts": rollouts, "record_frames": 0})})
-    jobs = plan_jobs(profile, prompt_skills(ctx, split="validation"), (ctx.upstream("policy-train") / "policy.pt", sat_path))
+    jobs = plan_jobs(profile, prompt_skills(ctx, split="validation"), (policy_path, sat_path))
     rows = [result["row"] for job in jobs for result in run_rollouts(job)]
     out = {}
     for condition in dict.fromkeys(r["condition"] for r in rows):
@@ -107,7 +114,28 @@ def train(args) -> None:
            "heldout_across": {k: round(v, 4) for k, v in across.items()}}
     if args.rollouts:
         started = time.perf_counter()
-        row["validation"] = closed_loop(ctx, workdir / "sat.pt", args.rollouts)
+        row["validation"] = closed_loop(ctx, args.run / "policy-train" / "policy.pt", workdir / "sat.pt", args.rollouts)
+        row["rollouts"], row["rollout_s"] = args.rollouts, round(time.perf_counter() - started)
+    with open(args.lab / "results.jsonl", "a") as f:
+        f.write(json.dumps(row) + "\n")
+    print(json.dumps(row, indent=1), flush=True)
+
+
+def train_z_policy(args) -> None:
+    profile = load_profile(args.run / "profile.yaml", args.set)
+    if profile.policy.condition != "z":
+        raise SystemExit(f"sat_lab policy: trains the z-conditioned policy, not policy.condition={profile.policy.condition}")
+    workdir = args.lab / "train" / args.name
+    ctx = StageContext("policy-train", profile, args.run, workdir, workdir / "work", executor=None, console=None)
+    workdir.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    summary = policy_train.run(ctx)
+    row = {"name": args.name, "run": args.run.name, "set": args.set, "reader": "policy", **summary,
+           "train_s": round(time.perf_counter() - started), "threads": torch.get_num_threads()}
+    if args.rollouts:
+        started = time.perf_counter()
+        row["validation"] = closed_loop(ctx, workdir / "policy.pt", args.sat or args.run / "sat-train" / "sat.pt",
+                                        args.rollouts)
         row["rollouts"], row["rollout_s"] = args.rollouts, round(time.perf_counter() - started)
     with open(args.lab / "results.jsonl", "a") as f:
         f.write(json.dumps(row) + "\n")
@@ -120,12 +148,15 @@ def table(args) -> None:
     print("| name | run | settings (--set) | steps | train s | held-out cosine / prototype match | "
           "across (sphere list): cosine / prototype match | " + " | ".join(f"validation {c}" for c in conditions) + " |")
     print("|---|---|---|---|---|---|---|" + "---|" * len(conditions))
+    def offline(metrics: dict | None) -> str:  # a policy row has no SAT held-out metrics
+        return "-" if metrics is None else f"{metrics['cosine']:.3f} / {metrics.get('prototype_match', float('nan')):.3f}"
+
     for row in rows:
-        own, across, closed = row["heldout"], row["heldout_across"], row.get("validation", {})
+        closed = row.get("validation", {})
         cells = [f"{100 * closed[c]['score']:.1f}" if c in closed else "-" for c in conditions]
-        print(f"| {row['name']} | {row['run']} | {' '.join(row['set']) or '-'} | {row['steps']} | {row['train_s']} | "
-              f"{own['cosine']:.3f} / {own.get('prototype_match', float('nan')):.3f} | "
-              f"{across['cosine']:.3f} / {across.get('prototype_match', float('nan')):.3f} | " + " | ".join(cells) + " |")
+        name = f"{row['name']} (policy)" if row.get("reader") == "policy" else row["name"]
+        print(f"| {name} | {row['run']} | {' '.join(row['set']) or '-'} | {row['steps']} | {row['train_s']} | "
+              f"{offline(row.get('heldout'))} | {offline(row.get('heldout_across'))} | " + " | ".join(cells) + " |")
 
 
 def main() -> None:
@@ -141,14 +172,24 @@ def main() -> None:
     trainer.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a profile override (repeatable)")
     trainer.add_argument("--rollouts", type=int, default=20, help="rollouts per validation prompt and condition (0: none)")
     trainer.add_argument("--threads", type=int, default=1, help="torch threads")
+    reader = commands.add_parser("policy", help="train the run's z policy with overrides and roll it out with SAT",
+                                 description="Train the run's z-conditioned policy as policy-train does, with profile "
+                                 "overrides, and roll it out on the validation orders with the run's SAT (or --sat). "
+                                 "The lab never rolls out the test orders.")
+    reader.add_argument("name", help="names the checkpoint folder and the results row")
+    reader.add_argument("--run", type=Path, required=True, help="a run folder built through sat-train")
+    reader.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a profile override (repeatable)")
+    reader.add_argument("--sat", type=Path, help="the SAT checkpoint to roll out with (default: the run's sat-train)")
+    reader.add_argument("--rollouts", type=int, default=20, help="rollouts per validation prompt and condition (0: none)")
+    reader.add_argument("--threads", type=int, default=1, help="torch threads")
     commands.add_parser("table", help="print results.jsonl as a markdown table")
     args = parser.parse_args()
     args.lab.mkdir(parents=True, exist_ok=True)
-    if args.command == "train":
-        torch.set_num_threads(args.threads)
-        train(args)
-    else:
+    if args.command == "table":
         table(args)
+        return
+    torch.set_num_threads(args.threads)
+    (train if args.command == "train" else train_z_policy)(args)
 
 
 if __name__ == "__main__":

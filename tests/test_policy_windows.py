@@ -37,6 +37,31 @@ def test_windows_are_edge_padded_within_each_episode():
     assert batch["obs"]["image"][5, :, 0, 0, 0].tolist() == [100, 100]
 
 
+def test_a_jittered_z_is_read_from_the_same_episode_and_the_observations_and_actions_stay():
+    windows = PolicyWindows([episode(5, 0), episode(4, 100)], obs_horizon=2, pred_horizon=4)
+    indices = np.array([0, 1, 4, 5, 8])
+    plain = windows.batch(indices)
+    jittered = windows.batch(indices, np.array([-3, 2, 2, -1, 5]))
+    # shifted within each episode, clipped at its ends, never into the neighbour
+    assert jittered["z"][:, 0].tolist() == [0, 3, 4, 100, 103]
+    assert np.array_equal(jittered["obs"]["qpos"], plain["obs"]["qpos"])
+    assert np.array_equal(jittered["action"], plain["action"])
+
+
+def test_z_jitter_offsets_are_bounded_drawn_per_step_and_only_for_z_policies():
+    from xskill.config import PolicyParams
+    from xskill.train.policy import z_offsets
+
+    indices = np.arange(4000)
+    params = PolicyParams(condition="z", z_jitter=3)
+    offsets = z_offsets(params, indices, seed=0, step=7)
+    assert set(offsets.tolist()) == {-3, -2, -1, 0, 1, 2, 3}
+    assert np.array_equal(offsets, z_offsets(params, indices, seed=0, step=7))  # a resumed run draws the same
+    assert not np.array_equal(offsets, z_offsets(params, indices, seed=0, step=8))
+    assert z_offsets(PolicyParams(condition="z"), indices, 0, 7) is None
+    assert z_offsets(PolicyParams(condition="task", z_jitter=3), indices, 0, 7) is None
+
+
 def test_window_shapes_and_dtypes():
     windows = PolicyWindows([episode(7, 0)], obs_horizon=3, pred_horizon=8)
     batch = windows.batch(np.array([6, 0]))

@@ -241,6 +241,9 @@ class PolicyParams(Section):
     image_shift: ImageShift = 0
     obs_range_floor: float = Field(0.2, gt=0, description="smallest range a low-dim obs dimension is normalised by")
     obs_noise: float = Field(0.01, ge=0, description="std of the training-time noise on low-dim observations")
+    z_jitter: int = Field(0, ge=0, description="z policies, training only: each window reads the z of a step drawn "
+                          "uniformly within this many steps of its own, in the same episode (a prompt's z is never "
+                          "exactly in step with the rollout)")
     obs_horizon: int = Field(2, ge=1)
     pred_horizon: int = Field(16, ge=1)
     action_horizon: int = Field(8, ge=1, description="actions executed per chunk (execution: chunks)")

@@ -87,18 +87,24 @@ class PolicyWindows(EpisodeArrays):
         super().__init__(episodes)
         self.action = np.concatenate([np.asarray(ep["action"], dtype=np.float32) for ep in episodes])
         self.obs_index, self.action_index = window_indices(self.lengths, obs_horizon, pred_horizon)
+        ends = np.cumsum(self.lengths)
+        self.episode_first = np.repeat(ends - self.lengths, self.lengths)
+        self.episode_last = np.repeat(ends - 1, self.lengths)
 
     @property
     def action_dim(self) -> int:
         return self.action.shape[1]
 
-    def batch(self, indices: np.ndarray) -> dict[str, Any]:
-        """-> {"obs": {key: (B, To, ...)}, "action": (B, Tp, A), "z": (B, D)} numpy arrays."""
+    def batch(self, indices: np.ndarray, z_offsets: np.ndarray | None = None) -> dict[str, Any]:
+        """-> {"obs": {key: (B, To, ...)}, "action": (B, Tp, A), "z": (B, D)} numpy arrays. z_offsets
+        (B,): each window's z is read that many steps from its own, clipped to its episode."""
         obs_index = self.obs_index[indices]
+        z_index = indices if z_offsets is None else np.clip(
+            indices + z_offsets, self.episode_first[indices], self.episode_last[indices])
         return {
             "obs": {k: v[obs_index] for k, v in self.obs.items()},
             "action": self.action[self.action_index[indices]],
-            "z": self.z[indices],
+            "z": self.z[z_index],
         }
 
 

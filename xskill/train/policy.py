@@ -91,7 +91,7 @@ def train_policy(
         batches = shuffled_batches(len(windows), params.batch, np.random.default_rng([seed, epoch]))
         for indices in batches[step - epoch * steps_per_epoch :]:  # skips what a resumed run already did
             started = time.perf_counter()
-            batch = to_torch(windows.batch(indices), device)
+            batch = to_torch(windows.batch(indices, z_offsets(params, indices, seed, step)), device)
             obs = add_observation_noise(batch["obs"], params.obs_noise, noise_generator)
             optimizer.zero_grad(set_to_none=True)
             # every rank draws the whole batch's noise, and computes on its share (one process: all)
@@ -114,6 +114,14 @@ def train_policy(
     if step != resumed_step and step % params.checkpoint_every != 0:
         save()  # the finished state, so a rerun returns at once
     return ema_copy(policy, ema), curve
+
+
+def z_offsets(params: PolicyParams, indices: np.ndarray, seed: int, step: int) -> np.ndarray | None:
+    """Per window, how many steps from its own the z it reads lies (`z_jitter`; None: its own). Drawn
+    from the step's own generator, so a resumed run draws the same."""
+    if params.condition != "z" or not params.z_jitter:
+        return None
+    return np.random.default_rng([seed, step, 1]).integers(-params.z_jitter, params.z_jitter + 1, len(indices))
 
 
 def ema_copy(policy: SkillConditionedDiffusionPolicy, ema: EMAModel) -> SkillConditionedDiffusionPolicy:

@@ -116,3 +116,29 @@ def test_demo_chunk_batches_hold_few_demos_and_every_state_once():
     batch = samples.batch(batches[0], np.arange(4 * 6 * 4, dtype=np.float32).reshape(4, 6, 4))
     assert np.array_equal(batch["skill_tokens"][batch["demo_index"], 0, 0],
                           samples.episode_of[batches[0]] * 24.0)
+
+
+@pytest.mark.parametrize("layout", ["joint", "cross"])
+def test_a_training_step_on_many_states_per_demo_is_bit_repeatable_with_two_threads(layout):
+    """States of a batch share demos (sat.demos_per_batch), so one demo's gradient sums over many
+    states; on CPU that sum must not depend on how the threads split it, or two trainings of the same
+    data drift apart (they did: up to ~12 points of Table 1 from one retraining)."""
+    params = SatParams(tokens=100, layers=1, heads=4, ff=128, layout=layout)
+    torch.manual_seed(0)
+    sat = SkillAlignmentTransformer("state", {"qpos": (9,)}, 128, params, feature_dim=64)
+    generator = torch.Generator().manual_seed(1)
+    obs = {"qpos": torch.randn(256, 9, generator=generator)}
+    tokens = torch.randn(16, 100, 128, generator=generator)
+    demo_index = torch.arange(16).repeat_interleave(16)[torch.randperm(256, generator=generator)]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        grads = []
+        for _ in range(4):
+            sat.zero_grad()
+            sat(obs, tokens, demo_index).square().sum().backward()
+            grads.append([p.grad.clone() for p in sat.parameters()])
+    finally:
+        torch.set_num_threads(threads)
+    for other in grads[1:]:
+        assert all(torch.equal(a, b) for a, b in zip(grads[0], other, strict=True))

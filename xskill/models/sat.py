@@ -70,7 +70,9 @@ class DemoReader(nn.Module):
     def forward(self, x: torch.Tensor, demos: torch.Tensor, demo_index: torch.Tensor) -> torch.Tensor:
         """x (B, 1, W) state queries, demos (U, n, W) encoded demos, demo_index (B,) -> (B, 1, W)."""
         batch, width = x.shape[0], x.shape[-1]
-        keys, values = self.key_value(demos)[demo_index].chunk(2, dim=-1)
+        # index_select, not demos[demo_index]: the latter's backward accumulates in a thread-dependent
+        # order on CPU, so two trainings of the same data drift apart
+        keys, values = torch.index_select(self.key_value(demos), 0, demo_index).chunk(2, dim=-1)
         q = self.query(self.query_norm(x))
 
         def split(t: torch.Tensor) -> torch.Tensor:  # (B, L, W) -> (B, heads, L, W / heads)
@@ -153,7 +155,8 @@ class SkillAlignmentTransformer(nn.Module):
             demo_index = torch.arange(batch, device=state.device)
         if self.params.layout == "joint":
             tokens = torch.cat(
-                [self.representation_token.expand(batch, -1, -1), state.unsqueeze(1), demos[demo_index]], dim=1)
+                [self.representation_token.expand(batch, -1, -1), state.unsqueeze(1),
+                 torch.index_select(demos, 0, demo_index)], dim=1)
             return self.head(self.transformer(tokens + self.positions)[:, 0])
         x = state.unsqueeze(1)
         for reader in self.readers:

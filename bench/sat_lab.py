@@ -85,6 +85,12 @@ def closed_loop(ctx: StageContext, policy_path: Path, sat_path: Path, rollouts: 
     return out
 
 
+def append_row(lab: Path, row: dict) -> None:
+    with open(lab / "results.jsonl", "a") as f:
+        f.write(json.dumps(row) + "\n")
+    print(json.dumps(row, indent=1), flush=True)
+
+
 def train(args) -> None:
     profile = load_profile(args.run / "profile.yaml", args.set)
     ctx = StageContext("sat-lab", profile, args.run, args.lab / "tmp", args.lab / "work", executor=None, console=None)
@@ -116,9 +122,7 @@ def train(args) -> None:
         started = time.perf_counter()
         row["validation"] = closed_loop(ctx, args.run / "policy-train" / "policy.pt", workdir / "sat.pt", args.rollouts)
         row["rollouts"], row["rollout_s"] = args.rollouts, round(time.perf_counter() - started)
-    with open(args.lab / "results.jsonl", "a") as f:
-        f.write(json.dumps(row) + "\n")
-    print(json.dumps(row, indent=1), flush=True)
+    append_row(args.lab, row)
 
 
 def train_z_policy(args) -> None:
@@ -137,9 +141,7 @@ def train_z_policy(args) -> None:
         row["validation"] = closed_loop(ctx, workdir / "policy.pt", args.sat or args.run / "sat-train" / "sat.pt",
                                         args.rollouts)
         row["rollouts"], row["rollout_s"] = args.rollouts, round(time.perf_counter() - started)
-    with open(args.lab / "results.jsonl", "a") as f:
-        f.write(json.dumps(row) + "\n")
-    print(json.dumps(row, indent=1), flush=True)
+    append_row(args.lab, row)
 
 
 def table(args) -> None:
@@ -159,6 +161,14 @@ def table(args) -> None:
               f"{offline(row.get('heldout'))} | {offline(row.get('heldout_across'))} | " + " | ".join(cells) + " |")
 
 
+def add_training_arguments(command: argparse.ArgumentParser, run_help: str) -> None:
+    command.add_argument("name", help="names the checkpoint folder and the results row")
+    command.add_argument("--run", type=Path, required=True, help=run_help)
+    command.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a profile override (repeatable)")
+    command.add_argument("--rollouts", type=int, default=20, help="rollouts per validation prompt and condition (0: none)")
+    command.add_argument("--threads", type=int, default=1, help="torch threads")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--lab", type=Path, default=DEFAULT_LAB, help="the lab's folder (checkpoints, results)")
@@ -167,21 +177,13 @@ def main() -> None:
                                   description="Train a SAT variant on a built run's z; measure it on held-out training "
                                   "episodes and in closed loop on the validation orders. The lab never rolls out the "
                                   "test orders: `xskill evaluate` does.")
-    trainer.add_argument("name", help="names the checkpoint folder and the results row")
-    trainer.add_argument("--run", type=Path, required=True, help="a run folder built through skill-embed (and policy-train)")
-    trainer.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a profile override (repeatable)")
-    trainer.add_argument("--rollouts", type=int, default=20, help="rollouts per validation prompt and condition (0: none)")
-    trainer.add_argument("--threads", type=int, default=1, help="torch threads")
+    add_training_arguments(trainer, "a run folder built through skill-embed (and policy-train)")
     reader = commands.add_parser("policy", help="train the run's z policy with overrides and roll it out with SAT",
                                  description="Train the run's z-conditioned policy as policy-train does, with profile "
                                  "overrides, and roll it out on the validation orders with the run's SAT (or --sat). "
                                  "The lab never rolls out the test orders.")
-    reader.add_argument("name", help="names the checkpoint folder and the results row")
-    reader.add_argument("--run", type=Path, required=True, help="a run folder built through sat-train")
-    reader.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a profile override (repeatable)")
+    add_training_arguments(reader, "a run folder built through sat-train")
     reader.add_argument("--sat", type=Path, help="the SAT checkpoint to roll out with (default: the run's sat-train)")
-    reader.add_argument("--rollouts", type=int, default=20, help="rollouts per validation prompt and condition (0: none)")
-    reader.add_argument("--threads", type=int, default=1, help="torch threads")
     commands.add_parser("table", help="print results.jsonl as a markdown table")
     args = parser.parse_args()
     args.lab.mkdir(parents=True, exist_ok=True)

@@ -49,12 +49,16 @@ def concat_obs(episodes: Sequence[Episode]) -> dict[str, np.ndarray]:
     return out
 
 
+def episode_bounds(lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per flat step (N = sum(lengths)): the flat index of its episode's first and last step."""
+    ends = np.cumsum(lengths)
+    return np.repeat(ends - lengths, lengths), np.repeat(ends - 1, lengths)
+
+
 def window_indices(lengths: np.ndarray, obs_horizon: int, pred_horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """Flat indices (N, obs_horizon) of observations and (N, pred_horizon) of actions, N = sum(lengths)."""
-    ends = np.cumsum(lengths)
-    first = np.repeat(ends - lengths, lengths)[:, None]
-    last = np.repeat(ends - 1, lengths)[:, None]
-    t = np.arange(ends[-1])[:, None]
+    first, last = (bound[:, None] for bound in episode_bounds(lengths))
+    t = np.arange(int(np.sum(lengths)))[:, None]
     obs_offsets = np.arange(-(obs_horizon - 1), 1)
     action_offsets = np.arange(-(obs_horizon - 1), pred_horizon - (obs_horizon - 1))
     obs_index = np.clip(t + obs_offsets, first, last)
@@ -87,9 +91,7 @@ class PolicyWindows(EpisodeArrays):
         super().__init__(episodes)
         self.action = np.concatenate([np.asarray(ep["action"], dtype=np.float32) for ep in episodes])
         self.obs_index, self.action_index = window_indices(self.lengths, obs_horizon, pred_horizon)
-        ends = np.cumsum(self.lengths)
-        self.episode_first = np.repeat(ends - self.lengths, self.lengths)
-        self.episode_last = np.repeat(ends - 1, self.lengths)
+        self.episode_first, self.episode_last = episode_bounds(self.lengths)
 
     @property
     def action_dim(self) -> int:

@@ -49,8 +49,8 @@ policy:
   epochs: 100
   batch: 128
   inference_steps: 16
-  # the z of a step up to 8 steps from the window's own, as in `kitchen` (README, "Deviations")
-  z_jitter: 8
+  # the z of a step up to 16 steps from the window's own, as in `kitchen` (README, "Deviations")
+  z_jitter: 16
 eval:
   max_steps: 480
   rollouts: 50

@@ -105,12 +105,13 @@ policy:
   batch: 256
   execution: chunks
   action_horizon: 8
-  # Each training window reads the z of a step up to 8 steps (0.64 s) from its own: a prompt's z,
+  # Each training window reads the z of a step up to 16 steps (1.3 s) from its own: a prompt's z,
   # tracked or read by SAT, is never in step with the rollout (1 s apart, two z of one demo have cosine
-  # 0.72). SAT lab on the 30b5857 seed-0 z, validation orders, 20 rollouts: same / cross x1 / cross
-  # x1.5 / tracked 66.2 / 63.1 / 65.6 / 82.5 at 8, 66.9 / 65.6 / 67.5 / 76.9 at 16, against 54.4 /
-  # 55.6 / 46.2 / 57.5 without (docs/lab/sat-lab.md).
-  z_jitter: 8
+  # 0.72). SAT lab, validation orders, 20 rollouts, same / cross x1 / cross x1.5 / tracked: on the
+  # 30b5857 seed-0 z 66.9 / 65.6 / 67.5 / 76.9 at 16, 66.2 / 63.1 / 65.6 / 82.5 at 8, 54.4 / 55.6 /
+  # 46.2 / 57.5 without; on the seed-1 z 50.6 / 57.5 / 55.0 / 83.8 at 16, 53.8 / 48.8 / 47.5 / 75.0
+  # at 8. Mean of the four over both draws: 65.5 at 16, 62.8 at 8 (docs/lab/sat-lab.md).
+  z_jitter: 16
   eval_every: 2000
   eval_rollouts: 4
 eval:

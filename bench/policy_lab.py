@@ -181,10 +181,7 @@ def train(args) -> None:
         raise SystemExit(f"profile {profile.name}: no collect.validation_orders to roll out")
     orders = prompted + ([[t] for t in prompted[0]] if args.subtasks else [])
     for execution in args.execute or [execution_name(profile.policy)]:
-        kind, _, value = execution.partition(":")
-        update = {"execution": kind} | ({} if not value else {"ensemble_decay": float(value)} if kind == "ensemble"
-                                        else {"action_horizon": int(value)})
-        policy.params = profile.policy.model_copy(update=update)  # execution only: the weights stay
+        policy.params = profile.policy.model_copy(update=execution_update(execution))  # the weights stay
         row = {"name": args.name, "execution": execution_name(policy.params), "profile": profile.name,
                "set": args.set + ([f"obs={'+'.join(args.obs_keys)}"] if args.obs_keys != list(STATE_KEYS) else []),
                "demos": len(episodes), "steps": int(last["step"]), "train_s": round(float(last["train_s"])),
@@ -197,8 +194,22 @@ def train(args) -> None:
         print(json.dumps(row, indent=1), flush=True)
 
 
+def execution_update(execution: str) -> dict:
+    """`ensemble[:DECAY]` or `chunks:H`, optionally `/ddim:N` (DDIM steps per chunk), as policy settings."""
+    how, _, ddim = execution.partition("/ddim:")
+    kind, _, value = how.partition(":")
+    if kind not in ("ensemble", "chunks") or (kind == "chunks" and not value):
+        raise SystemExit(f"--execute {execution}: expected ensemble[:DECAY] or chunks:H, optionally /ddim:N")
+    update = {"execution": kind} | ({} if not value else {"ensemble_decay": float(value)} if kind == "ensemble"
+                                    else {"action_horizon": int(value)})
+    return update | ({"inference_steps": int(ddim)} if ddim else {})
+
+
 def execution_name(params) -> str:
-    return f"ensemble:{params.ensemble_decay:g}" if params.execution == "ensemble" else f"chunks:{params.action_horizon}"
+    how = f"ensemble:{params.ensemble_decay:g}" if params.execution == "ensemble" else f"chunks:{params.action_horizon}"
+    # The DDIM steps are named only where they differ from the default, so earlier rows keep their names.
+    default = type(params).model_fields["inference_steps"].default
+    return how + (f"/ddim:{params.inference_steps}" if params.inference_steps != default else "")
 
 
 def table(args) -> None:
@@ -251,8 +262,8 @@ def main() -> None:
     trainer.add_argument("--obs-keys", nargs="+", default=list(STATE_KEYS), choices=STATE_KEYS,
                          help="the state observations the policy sees (default: both)")
     trainer.add_argument("--execute", nargs="+", metavar="EXECUTION",
-                         help="evaluate the trained policy with each: ensemble[:DECAY], chunks:H (H actions per chunk); "
-                              "default: the profile's policy.execution")
+                         help="evaluate the trained policy with each: ensemble[:DECAY], chunks:H (H actions per chunk), "
+                              "optionally /ddim:N (N DDIM steps per chunk); default: the profile's policy.execution")
     commands.add_parser("table", help="print results.jsonl as a markdown table")
     commands.add_parser("transitions", help="print each row's per-transition failure analysis as a markdown table")
     args = parser.parse_args()

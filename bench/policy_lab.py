@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from xskill.config import Profile, load_profile
+from xskill.engine.fingerprint import code_hash
 from xskill.eval.metrics import summarise_rollouts
 from xskill.eval.rollout import ObservationSpec, TaskSkill, camera_view, rollout, rollout_env, where_stopped
 from xskill.eval.transitions import demonstrated_transitions, transition_outcomes, transitions
@@ -52,10 +53,11 @@ STATE_KEYS = ("qpos", "object_qpos")
 
 
 def demo_key(profile: Profile) -> str:
-    """What the demonstrations depend on: the seed, the simulator and the collect settings (and for
-    a camera policy, the frames' size and crop)."""
+    """What the demonstrations depend on: the seed, the simulator and the collect settings, the code
+    that collects them (the scripted operator, the physics), and for a camera policy the frames'
+    size and crop."""
     identity = {"seed": profile.seed, "sim": profile.sim.model_dump(mode="json"),
-                "collect": profile.collect.model_dump(mode="json")}
+                "collect": profile.collect.model_dump(mode="json"), "code": code_hash("xskill.stages.collect")}
     if ObservationSpec.of(profile).camera:
         identity["camera"] = profile.augment.model_dump(mode="json", include={"size", "crop"})
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]

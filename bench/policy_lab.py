@@ -2,11 +2,12 @@
 
     python bench/policy_lab.py demos --profile kitchen [--set collect.action_noise=0.05]
     python bench/policy_lab.py train NAME --profile kitchen [--set policy.execution=ensemble ...]
+    python bench/policy_lab.py doors NAME --task hinge_cabinet [--set ...]
     python bench/policy_lab.py table
 
 `demos` runs the profile's training slots with physics only (the collect stage's scripted
 operator and retries, no render) and caches them under the lab folder, keyed by the profile's
-sim, collect and seed. For a camera policy (`--set policy.obs=image+proprio`) it also renders
+sim, collect, seed and the code that collects them. For a camera policy (`--set policy.obs=image+proprio`) it also renders
 every step once, as the policy reads it (the augment stage's size, centre-cropped), into the
 same cache (keyed by the render settings too); rollouts render only the frames a replanning
 reads. `train` trains the project's task-conditioned policy (policy-train's loop
@@ -18,7 +19,10 @@ the first sub-task not done in order, its distance to done, and whether the arm 
 Each result is one line of `results.jsonl`; `table` prints them as a markdown table; `transitions` prints,
 per transition of each validation order (a done, b next), how many training demonstrations
 perform it, how many rollouts reached it and passed it, and how those that failed there ended.
-A second `train` with the same NAME and settings resumes or reuses the checkpoint.
+A second `train` with the same NAME and settings resumes or reuses the checkpoint. `doors` rolls
+a trained policy out on one sub-task alone and prints, per rollout, how far past the success line
+it got the object and whether it let go short of it, beside where the demonstrations leave it (a
+diagnostic that reads the simulator state).
 """
 
 from __future__ import annotations
@@ -38,10 +42,19 @@ import torch
 from xskill.config import Profile, load_profile
 from xskill.engine.fingerprint import code_hash
 from xskill.eval.metrics import summarise_rollouts
-from xskill.eval.rollout import ObservationSpec, TaskSkill, camera_view, rollout, rollout_env, where_stopped
+from xskill.eval.rollout import (
+    ObservationSpec,
+    TaskSkill,
+    camera_view,
+    rollout,
+    rollout_env,
+    rollouts,
+    where_stopped,
+)
 from xskill.eval.transitions import demonstrated_transitions, transition_outcomes, transitions
 from xskill.io.tables import EpisodeRecord
-from xskill.sim.kitchen import CONTROL_TIMESTEP
+from xskill.sim.kitchen import COMPLETION_THRESHOLD, CONTROL_TIMESTEP, INIT_QPOS, task_distance
+from xskill.sim.motion import GRIPPER_OPEN
 from xskill.stages.collect import camera_renderer, demonstrate_slot, plan_slots
 from xskill.stages.inputs import demonstration_episode
 from xskill.stages.policy_train import with_condition
@@ -161,22 +174,28 @@ def evaluate(policy, profile: Profile, orders: list[list[str]], rollouts: int, d
     return results
 
 
-def train(args) -> None:
+def trained_policy(args):
+    """The profile, its demonstrations' records and episodes, and the task policy NAME trained on
+    them (trained now, resumed, or reused when its checkpoint is complete) with its curve."""
     profile = load_profile(args.profile, [*args.set, "policy.condition=task"])
     records, episodes = load_demos(make_demos(profile, args.lab), 1.0 / CONTROL_TIMESTEP)
     episodes, tasks = with_condition(records, episodes, "task")
     # What the policy sees: its encoder reads only the keys it was trained on (rollouts offer all)
     keys = ["image", "qpos"] if ObservationSpec.of(profile).camera else args.obs_keys
     episodes = [ep | {"obs": {k: ep["obs"][k] for k in keys}} for ep in episodes]
-    workdir = args.lab / "train" / args.name
-    started = time.perf_counter()
 
     def progress(step, total, row):
         if step % 500 == 0 or step == total:
             print(f"{args.name}: step {step}/{total} loss {row['loss']:.4f} ({row['train_s']:.0f} s)", flush=True)
 
-    policy, curve = train_policy(episodes, profile.policy, workdir, "cpu", seed=profile.seed, progress=progress,
-                                 tasks=tasks)
+    policy, curve = train_policy(episodes, profile.policy, args.lab / "train" / args.name, "cpu", seed=profile.seed,
+                                 progress=progress, tasks=tasks)
+    return profile, records, episodes, policy, curve
+
+
+def train(args) -> None:
+    started = time.perf_counter()
+    profile, records, episodes, policy, curve = trained_policy(args)
     last = curve.rows[-1]
     prompted = [list(o) for o in profile.collect.validation_orders]
     if not prompted:
@@ -194,6 +213,42 @@ def train(args) -> None:
         with open(args.lab / "results.jsonl", "a") as f:
             f.write(json.dumps(row) + "\n")
         print(json.dumps(row, indent=1), flush=True)
+
+
+def door_margin(task: str, qpos: np.ndarray) -> float:
+    """How far past the success line a sub-task's objects are (negative: short of it)."""
+    return COMPLETION_THRESHOLD - task_distance(task, qpos)
+
+
+def doors(args) -> None:
+    """Where the trained policy NAME leaves one sub-task's object, rolled out alone from the start
+    pose, against where the demonstrations leave it. A diagnostic: it reads the simulator state."""
+    if not (args.lab / "train" / args.name).exists():
+        raise SystemExit(f"no policy {args.name} under {args.lab / 'train'}: run `train {args.name}` with these settings first")
+    profile, records, episodes, policy, _ = trained_policy(args)
+    # The demonstrations: the margin when the next sub-task is done (a last sub-task's
+    # demonstration ends as soon as it is done, before the operator lets go).
+    left = [door_margin(args.task, np.concatenate([ep["obs"]["qpos"][r.task_ends[i + 1] - 1],
+                                                   ep["obs"]["object_qpos"][r.task_ends[i + 1] - 1]]))
+            for r, ep in zip(records, episodes, strict=True) for i, t in enumerate(r.tasks[:-1]) if t == args.task]
+    print(f"{len(left)} demonstrations leave {args.task} {np.median(left):+.3f} past the line "
+          f"(median; 10-90 %: {np.quantile(left, 0.1):+.3f} .. {np.quantile(left, 0.9):+.3f})")
+    envs = [rollout_env(profile) for _ in range(args.rollouts)]
+    seeds = [profile.eval.seed + r for r in range(args.rollouts)]
+    order = [args.task]
+    results = rollouts(envs, policy, [TaskSkill(policy, order) for _ in envs], ObservationSpec.of(profile), seeds,
+                       profile.eval.max_steps, [order] * len(envs))
+    print("| rollout | outcome | best margin | margin at the end | steps |\n|---|---|---|---|---|")
+    for seed, env, (completed, record) in zip(seeds, envs, results, strict=True):
+        # The state before each action, then the state after the last one.
+        qpos = [*np.array(record.sim_state)[:, : len(INIT_QPOS)], env.data.qpos[: len(INIT_QPOS)]]
+        margins = np.array([door_margin(args.task, q) for q in qpos])
+        done = args.task in completed
+        # The gripper command (the finger targets) half open or more after the object moved: let go.
+        moved = np.flatnonzero(margins > margins[0] + 0.1)
+        opened = moved.size and (np.array(record.action)[moved[0]:, 7] > GRIPPER_OPEN / 2).any()
+        outcome = "done" if done else "let go short of the line" if opened else "held short of the line"
+        print(f"| {seed} | {outcome} | {margins.max():+.3f} | {margins[-1]:+.3f} | {len(record.action)} |")
 
 
 def execution_update(execution: str) -> dict:
@@ -254,15 +309,21 @@ def main() -> None:
                                   description="Train a task-conditioned policy and roll it out on the profile's "
                                   "validation orders. The lab never rolls out the test orders: `xskill evaluate` does.")
     trainer.add_argument("name", help="names the checkpoint folder and the results row")
-    for sub in (demos, trainer):
+    door = commands.add_parser("doors", help="where a trained policy leaves one sub-task's object, against the "
+                               "demonstrations (a diagnostic: reads the simulator state)", description=doors.__doc__)
+    door.add_argument("name", help="a policy trained by `train NAME` with the same --profile, --set and --obs-keys")
+    door.add_argument("--task", default="hinge_cabinet", help="the sub-task, rolled out alone from the start pose")
+    door.add_argument("--rollouts", type=int, default=20)
+    for sub in (demos, trainer, door):
         sub.add_argument("--profile", default="kitchen")
         sub.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a profile override (repeatable)")
+    for sub in (trainer, door):
+        sub.add_argument("--threads", type=int, default=1, help="torch threads (one core per configuration)")
+        sub.add_argument("--obs-keys", nargs="+", default=list(STATE_KEYS), choices=STATE_KEYS,
+                         help="the state observations the policy sees (default: both)")
     trainer.add_argument("--rollouts", type=int, default=20, help="rollouts per prompted order")
     trainer.add_argument("--no-subtasks", dest="subtasks", action="store_false",
                          help="roll out the orders only, not each sub-task of the first order alone")
-    trainer.add_argument("--threads", type=int, default=1, help="torch threads (one core per configuration)")
-    trainer.add_argument("--obs-keys", nargs="+", default=list(STATE_KEYS), choices=STATE_KEYS,
-                         help="the state observations the policy sees (default: both)")
     trainer.add_argument("--execute", nargs="+", metavar="EXECUTION",
                          help="evaluate the trained policy with each: ensemble[:DECAY], chunks:H (H actions per chunk), "
                               "optionally /ddim:N (N DDIM steps per chunk); default: the profile's policy.execution")
@@ -271,9 +332,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.command == "demos":
         make_demos(load_profile(args.profile, args.set), args.lab)
-    elif args.command == "train":
+    elif args.command in ("train", "doors"):
         torch.set_num_threads(args.threads)
-        train(args)
+        train(args) if args.command == "train" else doors(args)
     elif args.command == "transitions":
         transitions_table(args)
     else:

@@ -244,10 +244,14 @@ def doors(args) -> None:
         qpos = [*np.array(record.sim_state)[:, : len(INIT_QPOS)], env.data.qpos[: len(INIT_QPOS)]]
         margins = np.array([door_margin(args.task, q) for q in qpos])
         done = args.task in completed
-        # The gripper command (the finger targets) half open or more after the object moved: let go.
+        # Let go: the gripper command (the finger targets) half open or more after the object moved;
+        # while pulling if the object still moved in the 5 steps before, else after it had stopped.
         moved = np.flatnonzero(margins > margins[0] + 0.1)
-        opened = moved.size and (np.array(record.action)[moved[0]:, 7] > GRIPPER_OPEN / 2).any()
-        outcome = "done" if done else "let go short of the line" if opened else "held short of the line"
+        opened = np.flatnonzero(np.array(record.action)[:, 7] > GRIPPER_OPEN / 2)
+        opened = opened[opened > moved[0]] if moved.size else opened[:0]
+        pulling = opened.size and margins[opened[0]] - margins[max(0, opened[0] - 5)] > 0.01
+        outcome = ("done" if done else "held short of the line" if not opened.size
+                   else "let go while pulling" if pulling else "let go after the object stopped")
         print(f"| {seed} | {outcome} | {margins.max():+.3f} | {margins[-1]:+.3f} | {len(record.action)} |")
 
 

@@ -14,7 +14,7 @@ collect:
   train_episodes: 150
   # Each training order the one of 32 uniform draws whose (done, next) transitions the orders so far
   # perform least: every transition 10-12 times in 150 orders (uniform: 3-21). Policy lab on the
-  # validation orders, given the true sub-task, two draws: 0.968 / 0.978 against 0.948 / 0.905
+  # first two validation orders, given the true sub-task, two draws: 0.968 / 0.978 against 0.948 / 0.905
   # uniform, as good as 300 uniform demonstrations (docs/lab/policy-lab.md).
   order_sampler: even_transitions
   # one prompt demonstration per validation and per test order
@@ -96,7 +96,7 @@ sat:
 policy:
   obs: state
   # The policy lab's recipe (docs/lab/policy-lab.md): an MLP denoiser (3 x 512) predicting the
-  # clean chunk of absolute joint targets at lr 1e-3, ~19k steps of 256 (~10-16 min of one core),
+  # clean chunk of absolute joint targets at lr 1e-3, ~19k steps of 256 (now 150 epochs, below),
   # executed in chunks of 8. Given the true sub-task it scored 0.84-0.87 on the held-out order in
   # the lab (50 rollouts, two evaluation seeds; 0.72-0.80 full sequences). Offsets from the
   # observed joints scored 0.44 in chunks and 0.60 ensembled (they carry the observation noise
@@ -108,7 +108,10 @@ policy:
   relative_actions: false
   lr: 1.0e-3
   warmup_steps: 500
-  epochs: 100
+  # Policy lab, six validation orders, two draws, given the true sub-task: 0.886 / 0.873 at 150
+  # epochs (~28 500 steps), 0.870 / 0.857 at 200, 0.821 / 0.783 at 100; the hinge door stalled
+  # mid-swing less (docs/lab/policy-lab.md).
+  epochs: 150
   batch: 256
   execution: chunks
   action_horizon: 8

@@ -53,6 +53,7 @@ from xskill.eval.rollout import (
 )
 from xskill.eval.transitions import demonstrated_transitions, transition_outcomes, transitions
 from xskill.io.tables import EpisodeRecord
+from xskill.sim.ik import N_ARM_JOINTS
 from xskill.sim.kitchen import COMPLETION_THRESHOLD, CONTROL_TIMESTEP, INIT_QPOS, task_distance
 from xskill.sim.motion import GRIPPER_OPEN
 from xskill.stages.collect import camera_renderer, demonstrate_slot, plan_slots
@@ -247,7 +248,7 @@ def doors(args) -> None:
         # Let go: the gripper command (the finger targets) half open or more after the object moved;
         # while pulling if the object still moved in the 5 steps before, else after it had stopped.
         moved = np.flatnonzero(margins > margins[0] + 0.1)
-        opened = np.flatnonzero(np.array(record.action)[:, 7] > GRIPPER_OPEN / 2)
+        opened = np.flatnonzero(np.array(record.action)[:, N_ARM_JOINTS] > GRIPPER_OPEN / 2)
         opened = opened[opened > moved[0]] if moved.size else opened[:0]
         pulling = opened.size and margins[opened[0]] - margins[max(0, opened[0] - 5)] > 0.01
         outcome = ("done" if done else "held short of the line" if not opened.size
@@ -336,9 +337,12 @@ def main() -> None:
     args = parser.parse_args()
     if args.command == "demos":
         make_demos(load_profile(args.profile, args.set), args.lab)
-    elif args.command in ("train", "doors"):
+    elif args.command == "train":
         torch.set_num_threads(args.threads)
-        train(args) if args.command == "train" else doors(args)
+        train(args)
+    elif args.command == "doors":
+        torch.set_num_threads(args.threads)
+        doors(args)
     elif args.command == "transitions":
         transitions_table(args)
     else:

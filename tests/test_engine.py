@@ -214,3 +214,29 @@ def test_sigterm_mid_stage_stops_the_workers_and_leaves_nothing(tmp_path):
         time.sleep(0.2)
     run = tmp_path / "runs" / "tiny"
     assert not (run / "collect").exists() and not any((run / ".tmp").iterdir())
+
+
+def test_a_docs_edit_leaves_the_code_version_clean_and_a_package_edit_does_not(tmp_path, monkeypatch):
+    """The lock's `dirty` flag says whether the code that decides a result had uncommitted edits:
+    a moved report or a notebook edit in docs/ is not one, an edit under xskill/ or pipeline/ is."""
+    from xskill.engine import provenance
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    for name, text in {"xskill/model.py": "WIDTH = 1\n", "pipeline/p.yaml": "seed: 0\n", "docs/notes.md": "a\n"}.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    git("init", "-q")
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "start")
+    monkeypatch.setattr(provenance, "REPO_ROOT", tmp_path)
+    assert provenance.code_version()["dirty"] is False
+
+    (tmp_path / "docs/notes.md").write_text("b\n")
+    assert provenance.code_version()["dirty"] is False
+    (tmp_path / "pipeline/p.yaml").write_text("seed: 1\n")
+    assert provenance.code_version()["dirty"] is True
+    git("checkout", "-q", "--", "pipeline")
+    (tmp_path / "xskill/model.py").write_text("WIDTH = 2\n")
+    assert provenance.code_version()["dirty"] is True

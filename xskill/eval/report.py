@@ -312,7 +312,7 @@ def report_markdown(report: dict[str, Any]) -> str:
     lines += [f"| {name} | {seconds} |" for name, seconds in report["stage_seconds"].items()]
     lines += [f"| {name} | shared with {other} |" for name, other in report["adopted"].items()]
     lines += ["", "## Code that produced each stage", "", "Commit per stage (`+changes`: the checkout had uncommitted "
-              "changes to tracked files; `unknown`: not recorded).", ""]
+              "changes to the package, the profiles or the pins; `unknown`: not recorded).", ""]
     runs = [(report["run"], report)] + [(s["run"], s) for values in report["siblings"].values() for s in values.values()]
     stages = list(dict.fromkeys(stage for _, r in runs for stage in r["stage_commits"]))
     lines += ["| run | " + " | ".join(stages) + " |", "|---|" + "---|" * len(stages)]

@@ -138,14 +138,14 @@ def load_demos(path: Path, fps: float) -> tuple[list[EpisodeRecord], list[dict]]
 def transition_rows(order: list[str], done: list[list[str]], stops: list[dict], demos: dict) -> dict:
     """Per transition of an order (a done, b next): the training demonstrations that perform it,
     the rollouts that reached it and passed it, and how the ones that failed there ended (the
-    arm still moving, or still)."""
+    arm still moving, or still; and how many of them had done a sub-task out of order)."""
     outcomes = transition_outcomes([order] * len(done), done)
     failed_at = Counter()
     for stop in stops:
         if stop["task"] is not None:
             pair = transitions(order)[order.index(stop["task"])]
             failed_at[(pair, "moving" if stop["arm_moving"] else "still")] += 1
-    return {f"{a}>{b}": {"demos": demos.get((a, b), 0), **outcomes.get((a, b), {"reached": 0, "passed": 0}),
+    return {f"{a}>{b}": {"demos": demos.get((a, b), 0), **outcomes.get((a, b), {"reached": 0, "passed": 0, "out_of_order": 0}),
                          "failed_moving": failed_at[((a, b), "moving")], "failed_still": failed_at[((a, b), "still")]}
             for a, b in transitions(order)}
 
@@ -293,16 +293,18 @@ def table(args) -> None:
 
 def transitions_table(args) -> None:
     """Per row and validation order, each transition: demonstrations in the training draw, rollouts
-    that reached it, the share that passed it, and how the failures there ended."""
+    that reached it, the share that passed it, and how the failures there ended (rows from before
+    the out-of-order count show '-' there)."""
     rows = [json.loads(line) for line in (args.lab / "results.jsonl").read_text().splitlines() if line.strip()]
-    print("| name | order | transition (done > next) | demos | reached | passed | failed there: arm moving / still |")
-    print("|---|---|---|---|---|---|---|")
+    print("| name | order | transition (done > next) | demos | reached | passed | failed there: arm moving / still "
+          "| of them, did a sub-task out of order |")
+    print("|---|---|---|---|---|---|---|---|")
     for row in rows:
         for order, result in row["orders"].items():
             for pair, t in result.get("transitions", {}).items():
                 passed = f"{t['passed'] / t['reached']:.0%}" if t["reached"] else "-"
                 print(f"| {row['name']} | {order.replace('>', ' > ')} | {pair.replace('>', ' > ')} | {t['demos']} | "
-                      f"{t['reached']} | {passed} | {t['failed_moving']} / {t['failed_still']} |")
+                      f"{t['reached']} | {passed} | {t['failed_moving']} / {t['failed_still']} | {t.get('out_of_order', '-')} |")
 
 
 def main() -> None:

@@ -27,10 +27,13 @@ def test_in_order_match_is_greedy_over_time():
 def test_transitions_count_who_reached_each_step_and_who_passed_it():
     done_all, stuck_after_one, out_of_order = list(PROMPT), ["microwave", "light_switch"], ["kettle", "microwave"]
     outcomes = transition_outcomes([PROMPT] * 3, [done_all, stuck_after_one, out_of_order])
-    assert outcomes[("start", "microwave")] == {"reached": 3, "passed": 3}  # kettle-first matches microwave later
-    assert outcomes[("microwave", "kettle")] == {"reached": 3, "passed": 1}
-    assert outcomes[("kettle", "light_switch")] == {"reached": 1, "passed": 1}
-    assert outcomes[("light_switch", "slide_cabinet")] == {"reached": 1, "passed": 1}
+    assert outcomes[("start", "microwave")] == {"reached": 3, "passed": 3, "out_of_order": 0}  # kettle-first matches microwave later
+    # both failures there did another sub-task: the light switch in the kettle's place, the kettle too early
+    assert outcomes[("microwave", "kettle")] == {"reached": 3, "passed": 1, "out_of_order": 2}
+    assert outcomes[("kettle", "light_switch")] == {"reached": 1, "passed": 1, "out_of_order": 0}
+    assert outcomes[("light_switch", "slide_cabinet")] == {"reached": 1, "passed": 1, "out_of_order": 0}
+    stalled = transition_outcomes([PROMPT], [["microwave"]])
+    assert stalled[("microwave", "kettle")] == {"reached": 1, "passed": 0, "out_of_order": 0}
     demos = demonstrated_transitions([PROMPT, ("kettle", "microwave"), ("microwave", "kettle")])
     assert demos[("microwave", "kettle")] == 2 and demos[("start", "kettle")] == 1 and ("kettle", "light_switch") in demos
 

@@ -20,12 +20,15 @@ def demonstrated_transitions(orders: Sequence[Sequence[str]]) -> dict[tuple[str,
 
 def transition_outcomes(prompted: Sequence[Sequence[str]], completed: Sequence[Sequence[str]]) -> dict[tuple[str, str], dict[str, int]]:
     """Per transition of the prompted orders: the rollouts that reached it (everything before it
-    done in order) and those that then did its next sub-task in order ("passed")."""
+    done in order), those that then did its next sub-task in order ("passed"), and those that failed
+    it having done a sub-task out of the prompted order ("out_of_order": the policy did another
+    sub-task, where the rest stalled or ran out of time)."""
     outcomes: dict[tuple[str, str], dict[str, int]] = {}
     for p, c in zip(prompted, completed, strict=True):
         matched = in_order_completed(p, c)
         for k, pair in enumerate(transitions(p)[: matched + 1]):
-            counts = outcomes.setdefault(pair, {"reached": 0, "passed": 0})
+            counts = outcomes.setdefault(pair, {"reached": 0, "passed": 0, "out_of_order": 0})
             counts["reached"] += 1
             counts["passed"] += int(k < matched)
+            counts["out_of_order"] += int(k == matched and any(task not in p[:k] for task in c))
     return outcomes

@@ -95,7 +95,7 @@ sat:
   lr: 1.0e-3
 policy:
   obs: state
-  # The policy lab's recipe (docs/lab/policy-lab.md): an MLP denoiser (3 x 512) predicting the
+  # The policy lab's recipe (docs/lab/policy-lab.md): an MLP denoiser (4 x 512, below) predicting the
   # clean chunk of absolute joint targets at lr 1e-3, ~19k steps of 256 (now 150 epochs, below),
   # executed in chunks of 8. Given the true sub-task it scored 0.84-0.87 on the held-out order in
   # the lab (50 rollouts, two evaluation seeds; 0.72-0.80 full sequences). Offsets from the
@@ -103,7 +103,10 @@ policy:
   # into every target of a chunk); the earlier U-Net 32/64/128 scored 0.10.
   network: mlp
   mlp_width: 512
-  mlp_depth: 3
+  # Policy lab, six validation orders, two draws, 150 epochs: 4 x 512 0.935 / 0.905 against 3 x 512
+  # 0.886 / 0.873; the hinge door as the next sub-task passed 70 / 63 % against 58 / 51 %
+  # (docs/lab/policy-lab.md).
+  mlp_depth: 4
   prediction: sample
   relative_actions: false
   lr: 1.0e-3

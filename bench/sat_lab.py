@@ -2,6 +2,7 @@
 
     python bench/sat_lab.py train NAME --run runs/kitchen [--set sat.layout=joint ...] [--rollouts 20]
     python bench/sat_lab.py policy NAME --run runs/kitchen [--set policy.z_jitter=8 ...] [--rollouts 20]
+    python bench/sat_lab.py points --run runs/kitchen [--split validation]
     python bench/sat_lab.py table
 
 `train` trains SAT as sat-train does (the run's robot training episodes and their z, the profile's
@@ -10,7 +11,15 @@
 - held-out: SAT's own held-out training episodes fed their own skill list (sat-train's metrics:
   MSE, cosine, share of steps whose predicted z has the target's nearest prototype);
 - held-out across embodiments: the same episodes fed their sphere twin's skill list, against the
-  robot's own z. A diagnostic: it needs paired videos, which a lab's human videos are not;
+  robot's own z, at 1x and at each faster speed of `eval.speeds` (the twin's frames subsampled and
+  embedded again, as evaluate makes a faster prompt). A diagnostic: it needs paired videos, which
+  a lab's human videos are not;
+- where SAT points, for the own list and each twin list: each step's predicted z read as the
+  step of the episode's own z list nearest it (cosine), as `sat_vs_tracked.py` reads a prompt, and
+  that step's sub-task against the one the robot is in: the share of steps that point at a sub-task
+  still ahead, over all steps and over the first sub-task's (the light switch's failure on the
+  test orders: SAT fed the faster sphere list pointed past a short first sub-task). A diagnostic:
+  it reads the sub-task labels;
 - closed loop on the validation orders: the run's policy prompted by each validation prompt,
   same / cross at each speed / tracked, as evaluate does on the test orders. The lab never reads
   the test orders.
@@ -19,6 +28,9 @@
 policy-train does (the run's robot training episodes and their z, the profile's `policy` section
 with the overrides), and rolls it out on the validation orders with the run's SAT (or `--sat`), so
 a change to how the policy reads z is measured with SAT and the prompts held.
+
+`points` trains nothing: it reads where a run's SAT points (as `train` does on the held-out
+episodes) on any split's demonstrations, training episodes grouped by their first sub-task.
 
 The run needs skill-embed (and policy-train for the rollouts; `--rollouts 0` skips them). Each
 result is one line of `results.jsonl` in the lab folder; `table` prints them as a markdown table.
@@ -43,24 +55,29 @@ from xskill.data.windows import SkillAlignmentSamples  # noqa: E402
 from xskill.engine.pipeline import StageContext  # noqa: E402
 from xskill.eval.metrics import pooled_summary  # noqa: E402
 from xskill.io.episode_store import EpisodeStore  # noqa: E402
+from xskill.io.tables import subtask_labels  # noqa: E402
 from xskill.stages import policy_train  # noqa: E402
 from xskill.stages.evaluate import plan_jobs, prompt_skills, run_rollouts  # noqa: E402
 from xskill.stages.inputs import (  # noqa: E402
     augmented_stores,
     episodes_by_embodiment,
+    human_prompt_z,
     human_skill_lists,
     robot_episodes,
     z_at_control_steps,
 )
-from xskill.train.sat import evaluate_sat, save_sat, split_episodes, train_sat  # noqa: E402
+from xskill.train.sat import evaluate_sat, load_sat, predict_steps, save_sat, split_episodes, train_sat  # noqa: E402
 from xskill.train.skill_discovery import load_skill_model  # noqa: E402
 
 DEFAULT_LAB = Path("runs/sat-lab")
 
 
-def twin_skill_lists(ctx: StageContext, robot_ids: list[str]) -> list[np.ndarray]:
-    """The sphere twin's z list of each robot episode, on the robot's control clock."""
+def twin_skill_lists(ctx: StageContext, robot_ids: list[str], speed: float, skill_model) -> list[np.ndarray]:
+    """The sphere twin's z list of each robot episode: at 1x on the robot's control clock, faster as
+    evaluate gives SAT a faster prompt."""
     humans = {r.id: r for r in episodes_by_embodiment(ctx)["human"]}
+    if speed != 1.0:
+        return [human_prompt_z(ctx, skill_model, humans[episode_id], speed) for episode_id in robot_ids]
     z_store = EpisodeStore.open(ctx.upstream("skill-embed") / "human.zarr")
     human_store = augmented_stores(ctx)["human"]
     lists = []
@@ -69,6 +86,30 @@ def twin_skill_lists(ctx: StageContext, robot_ids: list[str]) -> list[np.ndarray
         source_index = human_store.get_episode(twin.index, ["source_index"])["source_index"]
         lists.append(z_at_control_steps(z_store.get_episode(twin.index)["z"], source_index, twin.length))
     return lists
+
+
+def unit(z: np.ndarray) -> np.ndarray:
+    return z / np.maximum(np.linalg.norm(z, axis=-1, keepdims=True), 1e-8)
+
+
+def where_sat_points(predicted: np.ndarray, held: SkillAlignmentSamples, records: list) -> dict[str, float]:
+    """Per step, the sub-task of the episode's own step whose z is nearest SAT's, against the one the
+    robot is in: the shares of steps at the same one, a later one ("ahead") and, on the first
+    sub-task's steps, a later one ("ahead_first"). Diagnostic: reads the sub-task labels."""
+    same, ahead, ahead_first, first_steps = 0, 0, 0, 0
+    starts = np.concatenate([[0], np.cumsum(held.lengths)])
+    for e, record in enumerate(records):
+        rows = slice(starts[e], starts[e + 1])
+        order = {task: k for k, task in enumerate(record.tasks)}
+        phase = np.array([order.get(t, len(order)) for t in subtask_labels(record, held.lengths[e])])
+        pointed = phase[(unit(predicted[rows]) @ unit(held.z[rows]).T).argmax(axis=-1)]
+        same += int((pointed == phase).sum())
+        ahead += int((pointed > phase).sum())
+        ahead_first += int((pointed[phase == 0] > 0).sum())
+        first_steps += int((phase == 0).sum())
+    steps = int(starts[-1])
+    return {"same": round(same / steps, 4), "ahead": round(ahead / steps, 4),
+            "ahead_first": round(ahead_first / max(first_steps, 1), 4)}
 
 
 def closed_loop(ctx: StageContext, policy_path: Path, sat_path: Path, rollouts: int) -> dict:
@@ -95,7 +136,8 @@ def train(args) -> None:
     profile = load_profile(args.run / "profile.yaml", args.set)
     ctx = StageContext("sat-lab", profile, args.run, args.lab / "tmp", args.lab / "work", executor=None, console=None)
     records, episodes = robot_episodes(ctx, profile.sat.obs)
-    prototypes = load_skill_model(args.run / "skill-embed" / "model.pt", torch.device("cpu")).prototypes.weight.detach().numpy()
+    skill_model = load_skill_model(args.run / "skill-embed" / "model.pt", torch.device("cpu"))
+    prototypes = skill_model.prototypes.weight.detach().numpy()
     workdir = args.lab / "train" / args.name
     workdir.mkdir(parents=True, exist_ok=True)
 
@@ -111,18 +153,46 @@ def train(args) -> None:
     save_sat(workdir / "sat.pt", sat)
     train_ids, held_ids = split_episodes(len(episodes), profile.sat.holdout_fraction, profile.seed)
     held = SkillAlignmentSamples([episodes[i] for i in held_ids])
-    held.z_lists = twin_skill_lists(ctx, [records[i].id for i in held_ids])  # tokens from the sphere twin
-    train_mean = np.concatenate([episodes[i]["z"] for i in train_ids]).mean(axis=0)
-    across = evaluate_sat(sat, held, train_mean, profile.seed, prototypes)
+    held_records = [records[i] for i in held_ids]
     row = {"name": args.name, "run": args.run.name, "set": args.set, "layout": profile.sat.layout,
            "steps": int(curve.rows[-1]["step"]), "train_s": round(train_s), "threads": torch.get_num_threads(),
            "heldout": {k: round(v, 4) for k, v in heldout.items()},
-           "heldout_across": {k: round(v, 4) for k, v in across.items()}}
+           "points": {"own": where_sat_points(predict_steps(sat, held, profile.seed).numpy(), held, held_records)}}
+    train_mean = np.concatenate([episodes[i]["z"] for i in train_ids]).mean(axis=0)
+    for speed in dict.fromkeys([1.0, *profile.eval.speeds]):
+        held.z_lists = twin_skill_lists(ctx, [r.id for r in held_records], speed, skill_model)  # the sphere twin's tokens
+        across = evaluate_sat(sat, held, train_mean, profile.seed, prototypes)
+        row["heldout_across" + ("" if speed == 1.0 else f"_x{speed:g}")] = {k: round(v, 4) for k, v in across.items()}
+        row["points"][f"x{speed:g}"] = where_sat_points(predict_steps(sat, held, profile.seed).numpy(), held, held_records)
     if args.rollouts:
         started = time.perf_counter()
         row["validation"] = closed_loop(ctx, args.run / "policy-train" / "policy.pt", workdir / "sat.pt", args.rollouts)
         row["rollouts"], row["rollout_s"] = args.rollouts, round(time.perf_counter() - started)
     append_row(args.lab, row)
+
+
+def points(args) -> None:
+    """Where a trained SAT points on a split's robot episodes, fed each one's own list and its
+    sphere twin's at each speed; grouped by first sub-task (train) or per episode (other splits)."""
+    profile = load_profile(args.run / "profile.yaml", [])
+    ctx = StageContext("sat-lab", profile, args.run, args.lab / "tmp", args.lab / "work", executor=None, console=None)
+    records, episodes = robot_episodes(ctx, profile.sat.obs, args.split)
+    sat = load_sat(args.sat or args.run / "sat-train" / "sat.pt")
+    skill_model = load_skill_model(args.run / "skill-embed" / "model.pt", torch.device("cpu"))
+    groups: dict[str, list[int]] = {}
+    for i, record in enumerate(records):
+        groups.setdefault(record.tasks[0] if args.split == "train" else ">".join(record.tasks), []).append(i)
+    print("| episodes | count | list | at the robot's sub-task | ahead | ahead, first sub-task |\n|---|---|---|---|---|---|")
+    for name, indices in sorted(groups.items()):
+        samples = SkillAlignmentSamples([episodes[i] for i in indices])
+        group = [records[i] for i in indices]
+        lists = {"own": None} | {f"x{speed:g}": speed for speed in dict.fromkeys([1.0, *profile.eval.speeds])}
+        for label, speed in lists.items():
+            if speed is not None:
+                samples.z_lists = twin_skill_lists(ctx, [r.id for r in group], speed, skill_model)
+            reading = where_sat_points(predict_steps(sat, samples, profile.seed).numpy(), samples, group)
+            print(f"| {name} | {len(indices)} | {label} | {reading['same']:.3f} | {reading['ahead']:.3f} | "
+                  f"{reading['ahead_first']:.3f} |", flush=True)
 
 
 def train_z_policy(args) -> None:
@@ -148,17 +218,24 @@ def table(args) -> None:
     rows = [json.loads(line) for line in (args.lab / "results.jsonl").read_text().splitlines() if line.strip()]
     conditions = ("same", "cross_x1", "cross_x1.5", "tracked")
     print("| name | run | settings (--set) | steps | train s | held-out cosine / prototype match | "
-          "across (sphere list): cosine / prototype match | " + " | ".join(f"validation {c}" for c in conditions) + " |")
-    print("|---|---|---|---|---|---|---|" + "---|" * len(conditions))
+          "across (sphere list): cosine / prototype match | across x1.5 | points ahead, all / first sub-task: own, "
+          "x1, x1.5 | " + " | ".join(f"validation {c}" for c in conditions) + " |")
+    print("|---|---|---|---|---|---|---|---|---|" + "---|" * len(conditions))
     def offline(metrics: dict | None) -> str:  # a policy row has no SAT held-out metrics
         return "-" if metrics is None else f"{metrics['cosine']:.3f} / {metrics.get('prototype_match', float('nan')):.3f}"
+
+    def ahead(points: dict | None) -> str:  # rows before the reading was measured have none
+        if points is None:
+            return "-"
+        return ", ".join(f"{points[k]['ahead']:.2f} / {points[k]['ahead_first']:.2f}" for k in ("own", "x1", "x1.5") if k in points)
 
     for row in rows:
         closed = row.get("validation", {})
         cells = [f"{100 * closed[c]['score']:.1f}" if c in closed else "-" for c in conditions]
         name = f"{row['name']} (policy)" if row.get("reader") == "policy" else row["name"]
         print(f"| {name} | {row['run']} | {' '.join(row['set']) or '-'} | {row['steps']} | {row['train_s']} | "
-              f"{offline(row.get('heldout'))} | {offline(row.get('heldout_across'))} | " + " | ".join(cells) + " |")
+              f"{offline(row.get('heldout'))} | {offline(row.get('heldout_across'))} | {offline(row.get('heldout_across_x1.5'))} | "
+              f"{ahead(row.get('points'))} | " + " | ".join(cells) + " |")
 
 
 def add_training_arguments(command: argparse.ArgumentParser, run_help: str) -> None:
@@ -184,14 +261,23 @@ def main() -> None:
                                  "The lab never rolls out the test orders.")
     add_training_arguments(reader, "a run folder built through sat-train")
     reader.add_argument("--sat", type=Path, help="the SAT checkpoint to roll out with (default: the run's sat-train)")
+    pointer = commands.add_parser("points", help="where a run's SAT points on a split's demonstrations (diagnostic)",
+                                  description="Where a trained SAT points on the robot episodes of a split (their own "
+                                  "states), fed each episode's own z list and its sphere twin's at each eval speed: "
+                                  "a diagnostic that reads the sub-task labels and the pairing. Training episodes are "
+                                  "grouped by their first sub-task, other splits listed one by one.")
+    pointer.add_argument("--run", type=Path, required=True, help="a run folder built through sat-train")
+    pointer.add_argument("--sat", type=Path, help="the SAT checkpoint (default: the run's sat-train)")
+    pointer.add_argument("--split", default="train", choices=("train", "validation", "prompt"),
+                         help="whose demonstrations ('prompt': the test orders' prompts)")
     commands.add_parser("table", help="print results.jsonl as a markdown table")
     args = parser.parse_args()
     args.lab.mkdir(parents=True, exist_ok=True)
     if args.command == "table":
         table(args)
         return
-    torch.set_num_threads(args.threads)
-    (train if args.command == "train" else train_z_policy)(args)
+    torch.set_num_threads(getattr(args, "threads", 1))
+    {"train": train, "policy": train_z_policy, "points": points}[args.command](args)
 
 
 if __name__ == "__main__":

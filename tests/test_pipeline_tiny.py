@@ -204,10 +204,18 @@ def test_the_sat_lab_trains_a_variant_and_rolls_out_the_validation_orders(tiny_r
     assert lab.returncode == 0, lab.stderr[-3000:]
     row = json.loads((tmp_path / "results.jsonl").read_text())
     assert row["layout"] == "joint" and 0.0 <= row["heldout_across"]["prototype_match"] <= 1.0
+    assert 0.0 <= row["heldout_across_x1.5"]["prototype_match"] <= 1.0  # the twin's list re-embedded at 1.5x
+    assert set(row["points"]) == {"own", "x1", "x1.5"}
+    assert all(0.0 <= p["ahead"] <= 1.0 - p["same"] + 1e-6 and 0.0 <= p["ahead_first"] <= 1.0 for p in row["points"].values())
     profile = load_profile("tiny")
     validation = {">".join(o) for o in profile.collect.validation_orders}
     assert set(row["validation"]) == {"same", "cross_x1", "cross_x1.5", "tracked", "tracked_cross"}
     assert all(set(c["orders"]) == validation for c in row["validation"].values())  # never a test order
+    points = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "sat_lab.py"), "--lab", str(tmp_path), "points",
+                             "--run", str(run), "--split", "validation"], capture_output=True, text=True, timeout=600)
+    assert points.returncode == 0, points.stderr[-3000:]
+    listed = [line.split(" | ")[2] for line in points.stdout.splitlines()[2:]]
+    assert listed == ["own", "x1", "x1.5"] * len(validation)  # each validation prompt, its three lists
 
 
 def test_evaluate_on_ray_gives_the_same_rollouts(tiny_run):

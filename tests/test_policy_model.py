@@ -4,6 +4,7 @@ import torch
 
 from xskill.config import PolicyParams
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
+from xskill.models.mlp_denoiser import MlpDenoiser
 from xskill.models.obs_encoder import random_shift
 from xskill.models.resnet import ResNet18
 from xskill.models.unet1d import ConditionalUnet1D
@@ -27,6 +28,21 @@ def test_state_policy_predicts_action_chunks_of_the_executed_horizon():
     assert loss.ndim == 0 and torch.isfinite(loss)
     assert policy.predict_action(obs, z).shape == (3, params.action_horizon, 9)
     assert policy.predict_action(obs, z, inference_steps=2).shape == (3, params.action_horizon, 9)
+
+
+def test_film_mlp_starts_as_the_plain_mlp_and_learns_its_modulation():
+    torch.manual_seed(0)
+    plain, film = MlpDenoiser(9, 8, 12, 32, 3), MlpDenoiser(9, 8, 12, 32, 3, film=True)
+    missing = film.load_state_dict(plain.state_dict(), strict=False).missing_keys
+    assert missing and all(key.startswith("film.") for key in missing)  # the MLP's own weights keep their names
+    sample, timestep, cond = torch.randn(4, 8, 9), torch.tensor([0, 5, 10, 99]), torch.randn(4, 12)
+    torch.testing.assert_close(film(sample, timestep, cond), plain(sample, timestep, cond))
+    (film(sample, timestep, cond) - sample).square().mean().backward()
+    assert all(m.weight.grad.abs().sum() > 0 for m in film.film)  # every hidden layer's FiLM map trains
+    params = PolicyParams(obs="state", network="mlp", mlp_width=32, mlp_depth=2, mlp_film=True, **TINY)
+    policy = SkillConditionedDiffusionPolicy({"qpos": (9,), "object_qpos": (21,)}, 9, 6, params)
+    assert len(policy.model.film) == 2
+    assert policy.predict_action(state_obs(3, params.obs_horizon), torch.randn(3, 6)).shape == (3, params.action_horizon, 9)
 
 
 def test_image_policy_takes_uint8_images_and_proprio():

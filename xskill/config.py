@@ -258,6 +258,8 @@ class PolicyParams(Section):
     groups: int = Field(8, ge=1)
     mlp_width: int = Field(512, ge=1)
     mlp_depth: int = Field(3, ge=1)
+    mlp_film: bool = Field(False, description="mlp: the condition also scales and shifts every hidden layer (FiLM), "
+                           "not only the first layer's input")
     relative_actions: bool = Field(
         False, description="actions as offsets from the latest observed qpos (same dims): holding still is 0"
     )

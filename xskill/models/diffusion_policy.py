@@ -65,7 +65,8 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         self.action_normalizer = MinMaxNormalizer(action_dim)
         cond_dim = params.obs_horizon * self.obs_encoder.out_dim + z_dim
         if params.network == "mlp":
-            self.model = MlpDenoiser(action_dim, params.pred_horizon, cond_dim, params.mlp_width, params.mlp_depth)
+            self.model = MlpDenoiser(action_dim, params.pred_horizon, cond_dim, params.mlp_width, params.mlp_depth,
+                                     params.mlp_film)
         else:
             self.model = ConditionalUnet1D(action_dim, cond_dim, params.down_dims, params.kernel, params.groups)
         schedule = dict(

@@ -34,8 +34,6 @@ import pyarrow.parquet as pq
 import torch
 
 from xskill.config import Profile
-from xskill.data.frames import speed_up
-from xskill.data.sources import ArrayFrameSource
 from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.eval.metrics import in_order_completed, pooled_summary
 from xskill.eval.results import results_table
@@ -44,12 +42,13 @@ from xskill.io.episode_store import EpisodeStore
 from xskill.stages.inputs import (
     augmented_stores,
     episodes_by_embodiment,
+    human_prompt_z,
     robot_observations,
     z_at_control_steps,
 )
 from xskill.train.policy import load_policy
 from xskill.train.sat import load_sat
-from xskill.train.skill_discovery import embed_source, load_skill_model
+from xskill.train.skill_discovery import load_skill_model
 
 
 @dataclass(frozen=True)
@@ -150,13 +149,7 @@ def prompt_skills(ctx: StageContext, split: str = "prompt") -> list[dict]:
         entry["tracked"] = z_at_control_steps(entry["same"], source_index, robot.length)
         entry["tracked_obs"] = robot_observations(robot_store.get_episode(robot.index, ["qpos", "sim_state"]), "state", None)
         for speed in profile.eval.speeds:
-            if speed == 1.0:
-                z = z_stores["human"].get_episode(human.index)["z"]
-            else:
-                frames = stores["human"].get_episode(human.index, ["image"])["image"]
-                source = ArrayFrameSource([frames[speed_up(len(frames), speed)]])
-                z = embed_source(skill_model, source, profile.skill, profile.augment, torch.device("cpu"), "human")[0]
-            entry[f"cross_x{speed:g}"] = z
+            entry[f"cross_x{speed:g}"] = human_prompt_z(ctx, skill_model, human, speed)
         if profile.eval.tracked_cross_rollouts:
             if human.length != robot.length:
                 raise StageFailed(f"evaluate: eval.tracked_cross_rollouts needs paired videos, but prompt {robot.id}'s human video "

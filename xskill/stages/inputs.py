@@ -6,11 +6,14 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import torch
 
-from xskill.data.frames import center_crop
+from xskill.data.frames import center_crop, speed_up
+from xskill.data.sources import ArrayFrameSource
 from xskill.engine.pipeline import StageContext
 from xskill.io.episode_store import EpisodeStore
 from xskill.io.tables import NO_TASK, EpisodeRecord, read_episodes, subtask_labels
+from xskill.train.skill_discovery import SkillModel, embed_source
 
 EMBODIMENTS = ("robot", "human")
 
@@ -87,6 +90,16 @@ def human_skill_lists(ctx: StageContext, split: str = "train") -> tuple[list[Epi
     records = [r for r in episodes_by_embodiment(ctx)["human"] if r.split == split]
     z_store = EpisodeStore.open(ctx.upstream("skill-embed") / "human.zarr")
     return records, [z_store.get_episode(r.index)["z"] for r in records]
+
+
+def human_prompt_z(ctx: StageContext, skill_model: SkillModel, human: EpisodeRecord, speed: float) -> np.ndarray:
+    """A human video's z list as SAT reads it from the video played at `speed`: the cached z at 1x;
+    faster, its training frames subsampled as the faster video's would be, and embedded again."""
+    if speed == 1.0:
+        return EpisodeStore.open(ctx.upstream("skill-embed") / "human.zarr").get_episode(human.index)["z"]
+    frames = augmented_stores(ctx)["human"].get_episode(human.index, ["image"])["image"]
+    source = ArrayFrameSource([frames[speed_up(len(frames), speed)]])
+    return embed_source(skill_model, source, ctx.profile.skill, ctx.profile.augment, torch.device("cpu"), "human")[0]
 
 
 def demonstration_episode(index: int, tasks: list[str], task_ends: list[int], arrays: dict[str, np.ndarray],

@@ -155,6 +155,19 @@ def sat_loss(sat: SkillAlignmentTransformer, obs: dict[str, torch.Tensor], skill
 
 
 @torch.no_grad()
+def predict_steps(sat: SkillAlignmentTransformer, samples: SkillAlignmentSamples, seed: int) -> torch.Tensor:
+    """SAT's z for every step of the given episodes, in their order, (N, D) on the CPU; each
+    episode's skill tokens one seeded draw from its z list."""
+    device = next(sat.parameters()).device
+    skill_tokens = samples.draw_skill_tokens(sat.params.tokens, np.random.default_rng(seed))
+    predictions = []
+    for start in range(0, len(samples), EVAL_BATCH):
+        indices = np.arange(start, min(start + EVAL_BATCH, len(samples)))
+        batch = to_torch(samples.batch(indices, skill_tokens), device)
+        predictions.append(sat.predict(batch["obs"], batch["skill_tokens"], batch["demo_index"]).cpu())
+    return torch.cat(predictions)
+
+
 def evaluate_sat(
     sat: SkillAlignmentTransformer,
     samples: SkillAlignmentSamples,
@@ -165,14 +178,7 @@ def evaluate_sat(
     """MSE and mean cosine similarity to the true z_t over every step of the given episodes, the MSE
     of always predicting the training mean (the bar to beat), and with prototypes the share of
     steps whose predicted and true z have the same nearest prototype (cosine)."""
-    device = next(sat.parameters()).device
-    skill_tokens = samples.draw_skill_tokens(sat.params.tokens, np.random.default_rng(seed))
-    predictions = []
-    for start in range(0, len(samples), EVAL_BATCH):
-        indices = np.arange(start, min(start + EVAL_BATCH, len(samples)))
-        batch = to_torch(samples.batch(indices, skill_tokens), device)
-        predictions.append(sat.predict(batch["obs"], batch["skill_tokens"], batch["demo_index"]).cpu())
-    predicted = torch.cat(predictions)
+    predicted = predict_steps(sat, samples, seed)
     target = torch.from_numpy(samples.z)
     metrics = {
         "mse": F.mse_loss(predicted, target).item(),

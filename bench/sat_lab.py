@@ -2,6 +2,7 @@
 
     python bench/sat_lab.py train NAME --run runs/kitchen [--set sat.layout=joint ...] [--rollouts 20]
     python bench/sat_lab.py policy NAME --run runs/kitchen [--set policy.z_jitter=8 ...] [--rollouts 20]
+    python bench/sat_lab.py rollouts NAME --run runs/kitchen [--rollouts 20]
     python bench/sat_lab.py points --run runs/kitchen [--split validation]
     python bench/sat_lab.py table
 
@@ -28,6 +29,8 @@
 policy-train does (the run's robot training episodes and their z, the profile's `policy` section
 with the overrides), and rolls it out on the validation orders with the run's SAT (or `--sat`), so
 a change to how the policy reads z is measured with SAT and the prompts held.
+
+`rollouts` trains nothing: the run's own policy and SAT on the validation orders, the baseline row.
 
 `points` trains nothing: it reads where a run's SAT points (as `train` does on the held-out
 episodes) on any split's demonstrations, training episodes grouped by their first sub-task.
@@ -214,6 +217,19 @@ def train_z_policy(args) -> None:
     append_row(args.lab, row)
 
 
+def baseline_rollouts(args) -> None:
+    """The run's own policy and SAT (or --policy / --sat) on the validation orders, nothing trained:
+    the row `train` and `policy` variants are read against."""
+    profile = load_profile(args.run / "profile.yaml", [])
+    ctx = StageContext("sat-lab", profile, args.run, args.lab / "tmp", args.lab / "work", executor=None, console=None)
+    started = time.perf_counter()
+    validation = closed_loop(ctx, args.policy or args.run / "policy-train" / "policy.pt",
+                             args.sat or args.run / "sat-train" / "sat.pt", args.rollouts)
+    append_row(args.lab, {"name": args.name, "run": args.run.name, "set": [], "reader": "run", "validation": validation,
+                          "rollouts": args.rollouts, "rollout_s": round(time.perf_counter() - started),
+                          "threads": torch.get_num_threads()})
+
+
 def table(args) -> None:
     rows = [json.loads(line) for line in (args.lab / "results.jsonl").read_text().splitlines() if line.strip()]
     conditions = ("same", "cross_x1", "cross_x1.5", "tracked")
@@ -232,8 +248,8 @@ def table(args) -> None:
     for row in rows:
         closed = row.get("validation", {})
         cells = [f"{100 * closed[c]['score']:.1f}" if c in closed else "-" for c in conditions]
-        name = f"{row['name']} (policy)" if row.get("reader") == "policy" else row["name"]
-        print(f"| {name} | {row['run']} | {' '.join(row['set']) or '-'} | {row['steps']} | {row['train_s']} | "
+        name = f"{row['name']} ({row['reader']})" if row.get("reader") in ("policy", "run") else row["name"]
+        print(f"| {name} | {row['run']} | {' '.join(row['set']) or '-'} | {row.get('steps', '-')} | {row.get('train_s', '-')} | "
               f"{offline(row.get('heldout'))} | {offline(row.get('heldout_across'))} | {offline(row.get('heldout_across_x1.5'))} | "
               f"{ahead(row.get('points'))} | " + " | ".join(cells) + " |")
 
@@ -270,6 +286,16 @@ def main() -> None:
     pointer.add_argument("--sat", type=Path, help="the SAT checkpoint (default: the run's sat-train)")
     pointer.add_argument("--split", default="train", choices=("train", "validation", "prompt"),
                          help="whose demonstrations ('prompt': the test orders' prompts)")
+    rollouts = commands.add_parser("rollouts", help="roll out a run's own policy and SAT on the validation orders",
+                                   description="Roll out a built run's policy and SAT (or --policy / --sat) on the "
+                                   "validation orders as `train` and `policy` roll out their variants, training "
+                                   "nothing: their baseline row.")
+    rollouts.add_argument("name", help="names the results row")
+    rollouts.add_argument("--run", type=Path, required=True, help="a run folder built through policy-train")
+    rollouts.add_argument("--policy", type=Path, help="the policy checkpoint (default: the run's policy-train)")
+    rollouts.add_argument("--sat", type=Path, help="the SAT checkpoint (default: the run's sat-train)")
+    rollouts.add_argument("--rollouts", type=int, default=20, help="rollouts per validation prompt and condition")
+    rollouts.add_argument("--threads", type=int, default=1, help="torch threads")
     commands.add_parser("table", help="print results.jsonl as a markdown table")
     args = parser.parse_args()
     args.lab.mkdir(parents=True, exist_ok=True)
@@ -277,7 +303,7 @@ def main() -> None:
         table(args)
         return
     torch.set_num_threads(getattr(args, "threads", 1))
-    {"train": train, "policy": train_z_policy, "points": points}[args.command](args)
+    {"train": train, "policy": train_z_policy, "points": points, "rollouts": baseline_rollouts}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -216,6 +216,15 @@ def test_the_sat_lab_trains_a_variant_and_rolls_out_the_validation_orders(tiny_r
     assert points.returncode == 0, points.stderr[-3000:]
     listed = [line.split(" | ")[2] for line in points.stdout.splitlines()[2:]]
     assert listed == ["own", "x1", "x1.5"] * len(validation)  # each validation prompt, its three lists
+    baseline = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "sat_lab.py"), "--lab", str(tmp_path), "rollouts",
+                               "own", "--run", str(run), "--rollouts", "1"], capture_output=True, text=True, timeout=600)
+    assert baseline.returncode == 0, baseline.stderr[-3000:]
+    own = json.loads((tmp_path / "results.jsonl").read_text().splitlines()[-1])
+    assert own["reader"] == "run" and set(own["validation"]) == set(row["validation"])
+    assert all(set(c["orders"]) == validation for c in own["validation"].values())
+    listed = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "sat_lab.py"), "--lab", str(tmp_path), "table"],
+                            capture_output=True, text=True, timeout=60)
+    assert listed.returncode == 0 and "| own (run) |" in listed.stdout
 
 
 def test_evaluate_on_ray_gives_the_same_rollouts(tiny_run):

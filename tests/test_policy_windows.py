@@ -62,6 +62,22 @@ def test_z_jitter_offsets_are_bounded_drawn_per_step_and_only_for_z_policies():
     assert z_offsets(PolicyParams(condition="task", z_jitter=3), indices, 0, 7) is None
 
 
+def test_z_noise_has_its_std_only_for_z_policies_and_draws_nothing_without_it():
+    import torch
+
+    from xskill.config import PolicyParams
+    from xskill.train.policy import with_z_noise
+
+    z = torch.ones(2000, 64)
+    generator = torch.Generator().manual_seed(0)
+    noisy = with_z_noise(z, PolicyParams(condition="z", z_noise=0.3), generator)
+    assert abs(float((noisy - z).std()) - 0.3) < 0.01 and abs(float((noisy - z).mean())) < 0.01
+    state = generator.get_state()
+    for params in (PolicyParams(condition="z"), PolicyParams(condition="task", z_noise=0.3)):
+        assert with_z_noise(z, params, generator) is z
+    assert torch.equal(generator.get_state(), state)  # the diffusion noise after it is drawn as before
+
+
 def test_window_shapes_and_dtypes():
     windows = PolicyWindows([episode(7, 0)], obs_horizon=3, pred_horizon=8)
     batch = windows.batch(np.array([6, 0]))

@@ -244,6 +244,8 @@ class PolicyParams(Section):
     z_jitter: int = Field(0, ge=0, description="z policies, training only: each window reads the z of a step drawn "
                           "uniformly within this many steps of its own, in the same episode (a prompt's z is never "
                           "exactly in step with the rollout)")
+    z_noise: float = Field(0.0, ge=0, description="z policies, training only: N(0, z_noise) on every entry of each "
+                           "window's z, in z's units (SAT's z is never exactly a demonstration's)")
     obs_horizon: int = Field(2, ge=1)
     pred_horizon: int = Field(16, ge=1)
     action_horizon: int = Field(8, ge=1, description="actions executed per chunk (execution: chunks)")

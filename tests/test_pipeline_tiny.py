@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import torch
@@ -225,6 +226,35 @@ def test_the_sat_lab_trains_a_variant_and_rolls_out_the_validation_orders(tiny_r
     listed = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "sat_lab.py"), "--lab", str(tmp_path), "table"],
                             capture_output=True, text=True, timeout=60)
     assert listed.returncode == 0 and "| own (run) |" in listed.stdout
+
+
+def test_z_transitions_reads_the_fed_z_at_each_transition_and_what_the_failures_did(tiny_run, tmp_path):
+    """On a copy of the run whose first two `same` rollouts are rewritten: both did the first
+    prompted sub-task at step 5, one went on to the second, the other did another sub-task."""
+    run, _ = tiny_run
+    copy = tmp_path / "tiny"
+    shutil.copytree(run, copy, copy_function=os.link)
+    rows = pq.read_table(run / "evaluate" / "rollouts.parquet").to_pylist()
+    same = [r for r in rows if r["condition"] == "same"]
+    first, second = same[0], next(r for r in same[1:] if r["prompted"][:2] == same[0]["prompted"][:2])
+    prompted = first["prompted"]
+    other = prompted[2]
+    for row in rows:
+        row["completed"], row["completion_steps"] = [], []  # no other rollout passes a transition
+    first["completed"], first["completion_steps"] = prompted[:2], [5, 9]
+    second["completed"], second["completion_steps"] = [prompted[0], other], [5, 9]
+    (copy / "evaluate" / "rollouts.parquet").unlink()
+    pq.write_table(pa.Table.from_pylist(rows), copy / "evaluate" / "rollouts.parquet")
+    out = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "z_transitions.py"), "--run", str(copy)],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    trained = {t for r in read_episodes(run / "ingest" / "episodes.parquet") if r.split == "train" for t in r.tasks}
+    centroid_rows = [line.split(" | ")[0].strip("| ") for line in out.stdout.split("\n\n")[0].splitlines()[2:]]
+    assert centroid_rows == sorted(trained)
+    listed = [line.strip("| ").split(" | ") for line in out.stdout.splitlines() if line.startswith("| same |")]
+    by_transition = {cells[1]: (cells[2], cells[3], cells[6]) for cells in listed}
+    assert by_transition == {f"{prompted[0]} > {prompted[1]}": ("2", "1", f"{other} 1.00"),  # one went on, one did `other`
+                             f"{prompted[1]} > {prompted[2]}": ("1", "0", "nothing 1.00")}  # the first stopped there
 
 
 def test_evaluate_on_ray_gives_the_same_rollouts(tiny_run):

@@ -30,7 +30,8 @@ policy-train does (the run's robot training episodes and their z, the profile's 
 with the overrides), and rolls it out on the validation orders with the run's SAT (or `--sat`), so
 a change to how the policy reads z is measured with SAT and the prompts held.
 
-`rollouts` trains nothing: the run's own policy and SAT on the validation orders, the baseline row.
+`rollouts` trains nothing: the run's own policy and SAT (or others) on the validation orders, the
+baseline row; `--set policy.guidance=2` and the like change how the trained policy acts.
 
 `points` trains nothing: it reads where a run's SAT points (as `train` does on the held-out
 episodes) on any split's demonstrations, training episodes grouped by their first sub-task.
@@ -69,6 +70,7 @@ from xskill.stages.inputs import (  # noqa: E402
     robot_episodes,
     z_at_control_steps,
 )
+from xskill.train.policy import load_policy, save_policy  # noqa: E402
 from xskill.train.sat import evaluate_sat, load_sat, predict_steps, save_sat, split_episodes, train_sat  # noqa: E402
 from xskill.train.skill_discovery import load_skill_model  # noqa: E402
 
@@ -219,15 +221,27 @@ def train_z_policy(args) -> None:
 
 def baseline_rollouts(args) -> None:
     """The run's own policy and SAT (or --policy / --sat) on the validation orders, nothing trained:
-    the row `train` and `policy` variants are read against."""
+    the row `train` and `policy` variants are read against. `--set policy.KEY=VALUE` changes how the
+    trained policy acts (guidance, DDIM steps, execution), written to a copy of its checkpoint."""
     profile = load_profile(args.run / "profile.yaml", [])
     ctx = StageContext("sat-lab", profile, args.run, args.lab / "tmp", args.lab / "work", executor=None, console=None)
+    policy_path = args.policy or args.run / "policy-train" / "policy.pt"
+    if args.set:
+        policy = load_policy(policy_path)
+        settings = dict(setting.partition("=")[::2] for setting in args.set)
+        unknown = [k for k in settings if not k.startswith("policy.") or k[len("policy."):] not in policy.params.model_fields]
+        if unknown:
+            raise SystemExit(f"sat_lab rollouts: --set takes policy settings (policy.KEY=VALUE), not {unknown}")
+        policy.params = policy.params.model_validate(
+            policy.params.model_dump() | {k[len("policy."):]: v for k, v in settings.items()})
+        policy_path = args.lab / "tmp" / f"{args.name}-policy.pt"
+        policy_path.parent.mkdir(parents=True, exist_ok=True)
+        save_policy(policy_path, policy)
     started = time.perf_counter()
-    validation = closed_loop(ctx, args.policy or args.run / "policy-train" / "policy.pt",
-                             args.sat or args.run / "sat-train" / "sat.pt", args.rollouts)
-    append_row(args.lab, {"name": args.name, "run": args.run.name, "set": [], "reader": "run", "validation": validation,
-                          "rollouts": args.rollouts, "rollout_s": round(time.perf_counter() - started),
-                          "threads": torch.get_num_threads()})
+    validation = closed_loop(ctx, policy_path, args.sat or args.run / "sat-train" / "sat.pt", args.rollouts)
+    append_row(args.lab, {"name": args.name, "run": args.run.name, "set": args.set, "reader": "run",
+                          "policy": str(args.policy or "the run's"), "validation": validation, "rollouts": args.rollouts,
+                          "rollout_s": round(time.perf_counter() - started), "threads": torch.get_num_threads()})
 
 
 def table(args) -> None:
@@ -294,6 +308,8 @@ def main() -> None:
     rollouts.add_argument("--run", type=Path, required=True, help="a run folder built through policy-train")
     rollouts.add_argument("--policy", type=Path, help="the policy checkpoint (default: the run's policy-train)")
     rollouts.add_argument("--sat", type=Path, help="the SAT checkpoint (default: the run's sat-train)")
+    rollouts.add_argument("--set", action="append", default=[], metavar="policy.KEY=VALUE",
+                          help="how the trained policy acts, e.g. policy.guidance=2 (repeatable)")
     rollouts.add_argument("--rollouts", type=int, default=20, help="rollouts per validation prompt and condition")
     rollouts.add_argument("--threads", type=int, default=1, help="torch threads")
     commands.add_parser("table", help="print results.jsonl as a markdown table")

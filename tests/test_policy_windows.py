@@ -62,19 +62,22 @@ def test_z_jitter_offsets_are_bounded_drawn_per_step_and_only_for_z_policies():
     assert z_offsets(PolicyParams(condition="task", z_jitter=3), indices, 0, 7) is None
 
 
-def test_z_noise_has_its_std_only_for_z_policies_and_draws_nothing_without_it():
+def test_training_z_noise_and_dropout_only_for_z_policies_and_draw_nothing_without_them():
     import torch
 
     from xskill.config import PolicyParams
-    from xskill.train.policy import with_z_noise
+    from xskill.train.policy import training_z
 
     z = torch.ones(2000, 64)
     generator = torch.Generator().manual_seed(0)
-    noisy = with_z_noise(z, PolicyParams(condition="z", z_noise=0.3), generator)
+    noisy = training_z(z, PolicyParams(condition="z", z_noise=0.3), generator)
     assert abs(float((noisy - z).std()) - 0.3) < 0.01 and abs(float((noisy - z).mean())) < 0.01
+    dropped = training_z(z, PolicyParams(condition="z", z_dropout=0.2), generator)
+    zero_rows = (dropped == 0).all(dim=1)
+    assert 0.17 < float(zero_rows.float().mean()) < 0.23 and torch.equal(dropped[~zero_rows], z[~zero_rows])
     state = generator.get_state()
-    for params in (PolicyParams(condition="z"), PolicyParams(condition="task", z_noise=0.3)):
-        assert with_z_noise(z, params, generator) is z
+    for params in (PolicyParams(condition="z"), PolicyParams(condition="task", z_noise=0.3, z_dropout=0.2)):
+        assert training_z(z, params, generator) is z
     assert torch.equal(generator.get_state(), state)  # the diffusion noise after it is drawn as before
 
 

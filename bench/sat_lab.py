@@ -229,7 +229,7 @@ def baseline_rollouts(args) -> None:
     if args.set:
         policy = load_policy(policy_path)
         settings = dict(setting.partition("=")[::2] for setting in args.set)
-        unknown = [k for k in settings if not k.startswith("policy.") or k[len("policy."):] not in policy.params.model_fields]
+        unknown = [k for k in settings if not k.startswith("policy.") or k[len("policy."):] not in type(policy.params).model_fields]
         if unknown:
             raise SystemExit(f"sat_lab rollouts: --set takes policy settings (policy.KEY=VALUE), not {unknown}")
         policy.params = policy.params.model_validate(
@@ -237,6 +237,11 @@ def baseline_rollouts(args) -> None:
         policy_path = args.lab / "tmp" / f"{args.name}-policy.pt"
         policy_path.parent.mkdir(parents=True, exist_ok=True)
         save_policy(policy_path, policy)
+        try:  # rebuilt from its settings: one the trained weights cannot take fails here, before any rollout
+            load_policy(policy_path)
+        except ValueError as error:
+            policy_path.unlink()
+            raise SystemExit(f"sat_lab rollouts: {policy_path}: {error}") from None
     started = time.perf_counter()
     validation = closed_loop(ctx, policy_path, args.sat or args.run / "sat-train" / "sat.pt", args.rollouts)
     append_row(args.lab, {"name": args.name, "run": args.run.name, "set": args.set, "reader": "run",

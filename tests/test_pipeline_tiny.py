@@ -24,6 +24,7 @@ from xskill.engine.stages import load_stages
 from xskill.io.episode_store import EpisodeStore
 from xskill.io.tables import read_episodes
 from xskill.stages.policy_train import closed_loop_check
+from xskill.train.policy import load_policy
 
 runner = CliRunner()
 
@@ -218,10 +219,16 @@ def test_the_sat_lab_trains_a_variant_and_rolls_out_the_validation_orders(tiny_r
     listed = [line.split(" | ")[2] for line in points.stdout.splitlines()[2:]]
     assert listed == ["own", "x1", "x1.5"] * len(validation)  # each validation prompt, its three lists
     baseline = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "sat_lab.py"), "--lab", str(tmp_path), "rollouts",
-                               "own", "--run", str(run), "--rollouts", "1"], capture_output=True, text=True, timeout=600)
+                               "own", "--run", str(run), "--rollouts", "1", "--set", "policy.inference_steps=2"],
+                              capture_output=True, text=True, timeout=600)
     assert baseline.returncode == 0, baseline.stderr[-3000:]
     own = json.loads((tmp_path / "results.jsonl").read_text().splitlines()[-1])
     assert own["reader"] == "run" and set(own["validation"]) == set(row["validation"])
+    assert own["set"] == ["policy.inference_steps=2"] and load_policy(tmp_path / "tmp" / "own-policy.pt").params.inference_steps == 2
+    unguided = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "sat_lab.py"), "--lab", str(tmp_path), "rollouts",
+                               "guided", "--run", str(run), "--set", "policy.guidance=2"], capture_output=True, text=True, timeout=600)
+    assert unguided.returncode != 0 and "z_dropout" in unguided.stderr  # trained without it: refused before any rollout
+    assert not (tmp_path / "tmp" / "guided-policy.pt").exists()
     assert all(set(c["orders"]) == validation for c in own["validation"].values())
     listed = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "sat_lab.py"), "--lab", str(tmp_path), "table"],
                             capture_output=True, text=True, timeout=60)

@@ -31,7 +31,7 @@ with the overrides), and rolls it out on the validation orders with the run's SA
 a change to how the policy reads z is measured with SAT and the prompts held.
 
 `rollouts` trains nothing: the run's own policy and SAT (or others) on the validation orders, the
-baseline row; `--set policy.guidance=2` and the like change how the trained policy acts.
+baseline row; `--set policy.inference_steps=16` and the like change how the trained policy acts.
 
 `points` trains nothing: it reads where a run's SAT points (as `train` does on the held-out
 episodes) on any split's demonstrations, training episodes grouped by their first sub-task.
@@ -222,7 +222,7 @@ def train_z_policy(args) -> None:
 def baseline_rollouts(args) -> None:
     """The run's own policy and SAT (or --policy / --sat) on the validation orders, nothing trained:
     the row `train` and `policy` variants are read against. `--set policy.KEY=VALUE` changes how the
-    trained policy acts (guidance, DDIM steps, execution), written to a copy of its checkpoint."""
+    trained policy acts (DDIM steps, execution), written to a copy of its checkpoint."""
     profile = load_profile(args.run / "profile.yaml", [])
     ctx = StageContext("sat-lab", profile, args.run, args.lab / "tmp", args.lab / "work", executor=None, console=None)
     policy_path = args.policy or args.run / "policy-train" / "policy.pt"
@@ -314,7 +314,7 @@ def main() -> None:
     rollouts.add_argument("--policy", type=Path, help="the policy checkpoint (default: the run's policy-train)")
     rollouts.add_argument("--sat", type=Path, help="the SAT checkpoint (default: the run's sat-train)")
     rollouts.add_argument("--set", action="append", default=[], metavar="policy.KEY=VALUE",
-                          help="how the trained policy acts, e.g. policy.guidance=2 (repeatable)")
+                          help="how the trained policy acts, e.g. policy.inference_steps=16 (repeatable)")
     rollouts.add_argument("--rollouts", type=int, default=20, help="rollouts per validation prompt and condition")
     rollouts.add_argument("--threads", type=int, default=1, help="torch threads")
     commands.add_parser("table", help="print results.jsonl as a markdown table")

@@ -225,10 +225,11 @@ def test_the_sat_lab_trains_a_variant_and_rolls_out_the_validation_orders(tiny_r
     own = json.loads((tmp_path / "results.jsonl").read_text().splitlines()[-1])
     assert own["reader"] == "run" and set(own["validation"]) == set(row["validation"])
     assert own["set"] == ["policy.inference_steps=2"] and load_policy(tmp_path / "tmp" / "own-policy.pt").params.inference_steps == 2
-    unguided = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "sat_lab.py"), "--lab", str(tmp_path), "rollouts",
-                               "guided", "--run", str(run), "--set", "policy.guidance=2"], capture_output=True, text=True, timeout=600)
-    assert unguided.returncode != 0 and "z_dropout" in unguided.stderr  # trained without it: refused before any rollout
-    assert not (tmp_path / "tmp" / "guided-policy.pt").exists()
+    too_long = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "sat_lab.py"), "--lab", str(tmp_path), "rollouts",
+                               "long", "--run", str(run), "--set", "policy.action_horizon=99"],
+                              capture_output=True, text=True, timeout=600)
+    assert too_long.returncode != 0 and "action_horizon" in too_long.stderr  # the chunk cannot hold it: refused at once
+    assert not (tmp_path / "tmp" / "long-policy.pt").exists()
     assert all(set(c["orders"]) == validation for c in own["validation"].values())
     listed = subprocess.run([sys.executable, str(REPO_ROOT / "bench" / "sat_lab.py"), "--lab", str(tmp_path), "table"],
                             capture_output=True, text=True, timeout=60)

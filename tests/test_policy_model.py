@@ -45,26 +45,6 @@ def test_film_mlp_starts_as_the_plain_mlp_and_learns_its_modulation():
     assert policy.predict_action(state_obs(3, params.obs_horizon), torch.randn(3, 6)).shape == (3, params.action_horizon, 9)
 
 
-def test_guidance_runs_the_unconditioned_rows_beside_and_needs_z_dropout():
-    def policy_with(**settings):
-        torch.manual_seed(0)
-        params = PolicyParams(obs="state", network="mlp", mlp_width=32, mlp_depth=2, z_dropout=0.2, **TINY, **settings)
-        return SkillConditionedDiffusionPolicy({"qpos": (9,), "object_qpos": (21,)}, 9, 6, params).eval()
-
-    obs, z = state_obs(3, 2), torch.randn(3, 6)
-
-    def actions(policy, z):
-        return policy.predict_action(obs, z, generator=[torch.Generator().manual_seed(r) for r in range(3)])
-
-    plain, unguided, ignoring_z = policy_with(), policy_with(guidance=1.0), policy_with(guidance=0.0)
-    torch.testing.assert_close(actions(unguided, z), actions(plain, z))
-    # guidance 0 keeps only the unconditioned estimate: the actions of z = 0, whatever z is given
-    torch.testing.assert_close(actions(ignoring_z, z), actions(plain, torch.zeros_like(z)))
-    assert not torch.allclose(actions(policy_with(guidance=3.0), z), actions(plain, z))
-    with pytest.raises(ValueError, match="z_dropout"):
-        SkillConditionedDiffusionPolicy({"qpos": (9,)}, 9, 6, PolicyParams(obs="state", guidance=2.0, **TINY))
-
-
 def test_image_policy_takes_uint8_images_and_proprio():
     params = PolicyParams(obs="image+proprio", image_feature=8, **TINY)
     policy = SkillConditionedDiffusionPolicy({"image": (32, 32, 3), "qpos": (9,)}, 9, 4, params)

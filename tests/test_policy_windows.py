@@ -62,7 +62,7 @@ def test_z_jitter_offsets_are_bounded_drawn_per_step_and_only_for_z_policies():
     assert z_offsets(PolicyParams(condition="task", z_jitter=3), indices, 0, 7) is None
 
 
-def test_training_z_noise_and_dropout_only_for_z_policies_and_draw_nothing_without_them():
+def test_training_z_noise_has_its_std_only_for_z_policies_and_draws_nothing_without_it():
     import torch
 
     from xskill.config import PolicyParams
@@ -72,11 +72,8 @@ def test_training_z_noise_and_dropout_only_for_z_policies_and_draw_nothing_witho
     generator = torch.Generator().manual_seed(0)
     noisy = training_z(z, PolicyParams(condition="z", z_noise=0.3), generator)
     assert abs(float((noisy - z).std()) - 0.3) < 0.01 and abs(float((noisy - z).mean())) < 0.01
-    dropped = training_z(z, PolicyParams(condition="z", z_dropout=0.2), generator)
-    zero_rows = (dropped == 0).all(dim=1)
-    assert 0.17 < float(zero_rows.float().mean()) < 0.23 and torch.equal(dropped[~zero_rows], z[~zero_rows])
     state = generator.get_state()
-    for params in (PolicyParams(condition="z"), PolicyParams(condition="task", z_noise=0.3, z_dropout=0.2)):
+    for params in (PolicyParams(condition="z"), PolicyParams(condition="task", z_noise=0.3)):
         assert training_z(z, params, generator) is z
     assert torch.equal(generator.get_state(), state)  # the diffusion noise after it is drawn as before
 

@@ -246,12 +246,6 @@ class PolicyParams(Section):
                           "exactly in step with the rollout)")
     z_noise: float = Field(0.0, ge=0, description="z policies, training only: N(0, z_noise) on every entry of each "
                            "window's z, in z's units (SAT's z is never exactly a demonstration's)")
-    z_dropout: float = Field(0.0, ge=0, lt=1, description="z policies, training only: the share of windows whose z "
-                             "is zeros (no skill), so the policy also learns the unconditioned actions `guidance` "
-                             "steers away from")
-    guidance: float = Field(1.0, ge=0, description="z policies, inference: classifier-free guidance, the denoiser's "
-                            "estimate is the unconditioned one + guidance x (conditioned - unconditioned); 1: the "
-                            "conditioned one alone. Other than 1 it needs z_dropout")
     obs_horizon: int = Field(2, ge=1)
     pred_horizon: int = Field(16, ge=1)
     action_horizon: int = Field(8, ge=1, description="actions executed per chunk (execution: chunks)")

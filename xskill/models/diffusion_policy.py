@@ -11,11 +11,6 @@ execute now are the slice from index To-1. With `relative_actions` (for absolute
 targets) the model works on the chunk minus the latest observed joint positions: holding still is 0, and the network learns the
 motion rather than re-deriving where the arm is from its FiLM condition.
 
-With `guidance` other than 1 (classifier-free guidance; the policy trained with `z_dropout`, some
-windows without z), each denoising step also runs the unconditioned rows (z = 0) and moves the
-estimate `guidance` times the conditioned one's difference from them: the skill weighs more
-against what the state alone suggests.
-
 Normalisers (low-dim obs in the encoder, actions here) are buffers of the module, so a saved
 policy carries them.
 """
@@ -55,9 +50,6 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         super().__init__()
         if params.obs_horizon - 1 + params.action_horizon > params.pred_horizon:
             raise ValueError("obs_horizon - 1 + action_horizon must not exceed pred_horizon")
-        if params.condition == "z" and params.guidance != 1 and not params.z_dropout:
-            raise ValueError("policy.guidance other than 1 needs policy.z_dropout > 0: the unconditioned estimate is "
-                             "learnt from the windows trained without z")
         if params.condition == "task" and z_dim != len(tasks):
             raise ValueError(f"a task-conditioned policy needs one condition entry per task ({len(tasks)}), got {z_dim}")
         self.params = params
@@ -163,11 +155,7 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         horizon: how many actions, `action_horizon` unless given (at most `future_steps`).
         """
         cond = self.condition(obs, z)
-        guided = self.params.condition == "z" and self.params.guidance != 1
-        if guided:  # the unconditioned rows (z = 0, as the dropped training windows) beside the conditioned
-            cond = torch.cat([cond, self.condition(obs, torch.zeros_like(z))])
-        rows = len(z)
-        shape = (rows, self.params.pred_horizon, self.action_dim)
+        shape = (cond.shape[0], self.params.pred_horizon, self.action_dim)
         if isinstance(generator, Sequence):
             sample = torch.stack([torch.randn(shape[1:], generator=g, device=cond.device) for g in generator])
         else:
@@ -176,11 +164,7 @@ class SkillConditionedDiffusionPolicy(nn.Module):
             inference_steps or self.params.inference_steps, device=cond.device
         )
         for t in self.inference_scheduler.timesteps:
-            if guided:
-                conditioned, unconditioned = self.model(torch.cat([sample, sample]), t, cond).split(rows)
-                estimate = unconditioned + self.params.guidance * (conditioned - unconditioned)
-            else:
-                estimate = self.model(sample, t, cond)
+            estimate = self.model(sample, t, cond)
             sample = self.inference_scheduler.step(estimate, t, sample, generator=generator).prev_sample
         actions = self.action_normalizer.unnormalize(sample)
         if self.params.relative_actions:

@@ -11,8 +11,7 @@ epoch is a step or two, and a save per epoch would cost more than the training).
 returned is the EMA copy, the one to evaluate.
 
 Low-dim observations get N(0, obs_noise) in training, the noise evaluation adds; a z policy's z
-may get N(0, z_noise) (`z_noise`), so it reads through an error like SAT's, and a `z_dropout` share
-of the windows no z at all, for classifier-free guidance (`guidance`, models/diffusion_policy.py). With
+may get N(0, z_noise) (`z_noise`), so it reads through an error like SAT's. With
 `eval_every`, the caller's `check(policy)` runs closed-loop rollouts of the EMA policy every
 that many steps; its numbers join the curve, so a run shows when the policy starts to work.
 
@@ -128,17 +127,11 @@ def z_offsets(params: PolicyParams, indices: np.ndarray, seed: int, step: int) -
 
 
 def training_z(z: torch.Tensor, params: PolicyParams, generator: torch.Generator) -> torch.Tensor:
-    """The batch's z as a z policy trains on it: N(0, `z_noise`) added, then the z of a `z_dropout`
-    share of the windows set to zeros. Nothing is drawn for a setting at 0, so the other random
-    draws stay as they were without it."""
-    if params.condition != "z":
+    """The batch's z as a z policy trains on it: with N(0, `z_noise`) added. Nothing is drawn without
+    it, so the other random draws stay as they were."""
+    if params.condition != "z" or not params.z_noise:
         return z
-    if params.z_noise:
-        z = z + params.z_noise * torch.randn(z.shape, generator=generator, device=z.device)
-    if params.z_dropout:
-        kept = torch.rand(len(z), generator=generator, device=z.device) >= params.z_dropout
-        z = z * kept[:, None]
-    return z
+    return z + params.z_noise * torch.randn(z.shape, generator=generator, device=z.device)
 
 
 def ema_copy(policy: SkillConditionedDiffusionPolicy, ema: EMAModel) -> SkillConditionedDiffusionPolicy:

@@ -125,6 +125,12 @@ policy:
   # 46.2 / 57.5 without; on the seed-1 z 50.6 / 57.5 / 55.0 / 83.8 at 16, 53.8 / 48.8 / 47.5 / 75.0
   # at 8. Mean of the four over both draws: 65.5 at 16, 62.8 at 8 (docs/lab/sat-lab.md).
   z_jitter: 16
+  # N(0, 0.5) on every entry of the z each training window reads (z's spread is ~0.64 an entry, SAT's
+  # held-out error ~0.24): the policy learns to read z only as finely as SAT gives it. SAT lab on the
+  # a74bc34 seed-0 z and SAT, validation orders, 20 rollouts, same / cross x1 / cross x1.5 / tracked:
+  # 61.3 / 61.9 / 60.6 / 75.8 at 0.5 against 53.5 / 55.8 / 54.6 / 83.5 without, 58.5 / 58.3 / 56.9 /
+  # 75.4 at 0.25, 54.8 / 55.0 / 50.6 / 64.8 at 1.0; one draw so far (docs/lab/sat-lab.md).
+  z_noise: 0.5
   eval_every: 2000
   eval_rollouts: 4
 eval:

@@ -54,7 +54,7 @@ import torch
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from xskill.config import load_profile  # noqa: E402
+from xskill.config import PolicyParams, ProfileError, apply_override, load_profile, parse_override  # noqa: E402
 from xskill.data.windows import SkillAlignmentSamples  # noqa: E402
 from xskill.engine.pipeline import StageContext  # noqa: E402
 from xskill.eval.metrics import pooled_summary  # noqa: E402
@@ -97,10 +97,11 @@ def unit(z: np.ndarray) -> np.ndarray:
     return z / np.maximum(np.linalg.norm(z, axis=-1, keepdims=True), 1e-8)
 
 
-def where_sat_points(predicted: np.ndarray, held: SkillAlignmentSamples, records: list) -> dict[str, float]:
-    """Per step, the sub-task of the episode's own step whose z is nearest SAT's, against the one the
-    robot is in: the shares of steps at the same one, a later one ("ahead") and, on the first
-    sub-task's steps, a later one ("ahead_first"). Diagnostic: reads the sub-task labels."""
+def where_sat_points(sat, held: SkillAlignmentSamples, records: list, seed: int) -> dict[str, float]:
+    """Per step, the sub-task of the episode's own step whose z is nearest SAT's (fed `held.z_lists`),
+    against the one the robot is in: the shares of steps at the same one, a later one ("ahead") and,
+    on the first sub-task's steps, a later one ("ahead_first"). Diagnostic: reads the sub-task labels."""
+    predicted = predict_steps(sat, held, seed).numpy()
     same, ahead, ahead_first, first_steps = 0, 0, 0, 0
     starts = np.concatenate([[0], np.cumsum(held.lengths)])
     for e, record in enumerate(records):
@@ -162,13 +163,13 @@ def train(args) -> None:
     row = {"name": args.name, "run": args.run.name, "set": args.set, "layout": profile.sat.layout,
            "steps": int(curve.rows[-1]["step"]), "train_s": round(train_s), "threads": torch.get_num_threads(),
            "heldout": {k: round(v, 4) for k, v in heldout.items()},
-           "points": {"own": where_sat_points(predict_steps(sat, held, profile.seed).numpy(), held, held_records)}}
+           "points": {"own": where_sat_points(sat, held, held_records, profile.seed)}}
     train_mean = np.concatenate([episodes[i]["z"] for i in train_ids]).mean(axis=0)
     for speed in dict.fromkeys([1.0, *profile.eval.speeds]):
         held.z_lists = twin_skill_lists(ctx, [r.id for r in held_records], speed, skill_model)  # the sphere twin's tokens
         across = evaluate_sat(sat, held, train_mean, profile.seed, prototypes)
         row["heldout_across" + ("" if speed == 1.0 else f"_x{speed:g}")] = {k: round(v, 4) for k, v in across.items()}
-        row["points"][f"x{speed:g}"] = where_sat_points(predict_steps(sat, held, profile.seed).numpy(), held, held_records)
+        row["points"][f"x{speed:g}"] = where_sat_points(sat, held, held_records, profile.seed)
     if args.rollouts:
         started = time.perf_counter()
         row["validation"] = closed_loop(ctx, args.run / "policy-train" / "policy.pt", workdir / "sat.pt", args.rollouts)
@@ -195,7 +196,7 @@ def points(args) -> None:
         for label, speed in lists.items():
             if speed is not None:
                 samples.z_lists = twin_skill_lists(ctx, [r.id for r in group], speed, skill_model)
-            reading = where_sat_points(predict_steps(sat, samples, profile.seed).numpy(), samples, group)
+            reading = where_sat_points(sat, samples, group, profile.seed)
             print(f"| {name} | {len(indices)} | {label} | {reading['same']:.3f} | {reading['ahead']:.3f} | "
                   f"{reading['ahead_first']:.3f} |", flush=True)
 
@@ -228,12 +229,15 @@ def baseline_rollouts(args) -> None:
     policy_path = args.policy or args.run / "policy-train" / "policy.pt"
     if args.set:
         policy = load_policy(policy_path)
-        settings = dict(setting.partition("=")[::2] for setting in args.set)
-        unknown = [k for k in settings if not k.startswith("policy.") or k[len("policy."):] not in type(policy.params).model_fields]
-        if unknown:
-            raise SystemExit(f"sat_lab rollouts: --set takes policy settings (policy.KEY=VALUE), not {unknown}")
-        policy.params = policy.params.model_validate(
-            policy.params.model_dump() | {k[len("policy."):]: v for k, v in settings.items()})
+        raw = {"policy": policy.params.model_dump()}
+        try:  # the profile's own --set parsing: YAML values, unknown keys named
+            for key, value in map(parse_override, args.set):
+                if not key.startswith("policy."):
+                    raise ProfileError(f"--set takes the trained policy's settings (policy.KEY=VALUE), not '{key}'")
+                raw = apply_override(raw, key, value)
+            policy.params = PolicyParams.model_validate(raw["policy"])
+        except ValueError as error:  # ProfileError and pydantic's ValidationError among them
+            raise SystemExit(f"sat_lab rollouts: {error}") from None
         policy_path = args.lab / "tmp" / f"{args.name}-policy.pt"
         policy_path.parent.mkdir(parents=True, exist_ok=True)
         save_policy(policy_path, policy)

@@ -63,7 +63,8 @@ def main() -> None:
     args = parser.parse_args()
     profile = load_profile(args.run / "profile.yaml", [])
     ctx = StageContext("z-transitions", profile, args.run, args.run / ".tmp", args.run / ".work", executor=None, console=None)
-    z, labels, _ = labelled_z(ctx, "train")
+    splits = {split: labelled_z(ctx, split) for split in ("train", "validation")}
+    z, labels, _ = splits["train"]
     tasks = sorted(set(labels) - {NO_TASK})
     centroids = unit(np.stack([unit(z[labels == t]).mean(0) for t in tasks]))
     nearest = lambda zs: np.asarray(tasks)[(unit(zs) @ centroids.T).argmax(-1)]  # noqa: E731
@@ -72,8 +73,7 @@ def main() -> None:
     for t, row in zip(tasks, centroids @ centroids.T, strict=True):
         print(f"| {t} | " + " | ".join(f"{c:.2f}" for c in row) + " |")
     print("\n| demonstrations | z nearest its own sub-task's centroid | in a segment's first 24 steps |\n|---|---|---|")
-    for split in ("train", "validation"):
-        zs, ls, since = labelled_z(ctx, split)
+    for split, (zs, ls, since) in splits.items():
         labelled = ls != NO_TASK
         hit = nearest(zs) == ls
         print(f"| {split} | {hit[labelled].mean():.3f} | {hit[labelled & (since < SEGMENT_START)].mean():.3f} |")

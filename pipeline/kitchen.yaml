@@ -131,7 +131,10 @@ policy:
   # 61.3 / 61.9 / 60.6 / 75.8 at 0.5 against 53.5 / 55.8 / 54.6 / 83.5 without, 58.5 / 58.3 / 56.9 /
   # 75.4 at 0.25, 54.8 / 55.0 / 50.6 / 64.8 at 1.0; one draw so far (docs/lab/sat-lab.md).
   z_noise: 0.5
-  eval_every: 2000
+  # Closed-loop checks (4 rollouts, ~6 s each) at a third, two thirds and the end of the ~28 350 steps:
+  # every 2000 steps they were 85 s of a 1252 s policy-train. They run the EMA copy with their own
+  # generators, so the trained weights do not depend on how often they run.
+  eval_every: 9500
   eval_rollouts: 4
 eval:
   max_steps: 480

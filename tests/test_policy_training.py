@@ -192,3 +192,24 @@ def test_relative_actions_follow_a_trajectory_and_need_matching_joints(tmp_path)
 
     with pytest.raises(ValueError, match="relative_actions needs a 'qpos'"):
         SkillConditionedDiffusionPolicy({"qpos": (9,)}, 7, 1, params)
+
+
+def test_closed_loop_checks_leave_the_trained_weights_unchanged(tmp_path):
+    """How often the checks run is a cost setting only: a check that samples actions from the
+    global random state (as a careless one would) must not move the training's own draws."""
+    episodes = [smooth_episode(12), smooth_episode(8)]
+    plain, _ = train_policy(episodes, resume_params(), tmp_path / "plain", "cpu", seed=3)
+    calls = []
+
+    def check(policy):
+        calls.append(policy.training)
+        batch = to_torch(PolicyWindows(episodes, 2, 4).batch(np.arange(4)), "cpu")
+        policy.predict_action(batch["obs"], batch["z"])  # global torch random state
+        return {"score": float(np.random.rand())}  # global numpy random state
+
+    checked_params = resume_params().model_copy(update={"eval_every": 2})
+    checked, curve = train_policy(episodes, checked_params, tmp_path / "checked", "cpu", seed=3, check=check)
+    assert calls == [False] * 5  # steps 2, 4, 6, 8 and the last (9), on the EMA copy in eval mode
+    assert [r["step"] for r in curve.rows if "closed_loop_score" in r] == [2, 4, 6, 8, 9]
+    for a, b in zip(plain.state_dict().values(), checked.state_dict().values(), strict=True):
+        assert torch.equal(a, b)

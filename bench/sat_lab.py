@@ -57,6 +57,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from xskill.config import PolicyParams, ProfileError, apply_override, load_profile, parse_override  # noqa: E402
 from xskill.data.windows import SkillAlignmentSamples  # noqa: E402
 from xskill.engine.pipeline import StageContext  # noqa: E402
+from xskill.eval.alignment import unit_rows  # noqa: E402
 from xskill.eval.metrics import pooled_summary  # noqa: E402
 from xskill.io.episode_store import EpisodeStore  # noqa: E402
 from xskill.io.tables import subtask_labels  # noqa: E402
@@ -93,10 +94,6 @@ def twin_skill_lists(ctx: StageContext, robot_ids: list[str], speed: float, skil
     return lists
 
 
-def unit(z: np.ndarray) -> np.ndarray:
-    return z / np.maximum(np.linalg.norm(z, axis=-1, keepdims=True), 1e-8)
-
-
 def where_sat_points(sat, held: SkillAlignmentSamples, records: list, seed: int) -> dict[str, float]:
     """Per step, the sub-task of the episode's own step whose z is nearest SAT's (fed `held.z_lists`),
     against the one the robot is in: the shares of steps at the same one, a later one ("ahead") and,
@@ -108,7 +105,7 @@ def where_sat_points(sat, held: SkillAlignmentSamples, records: list, seed: int)
         rows = slice(starts[e], starts[e + 1])
         order = {task: k for k, task in enumerate(record.tasks)}
         phase = np.array([order.get(t, len(order)) for t in subtask_labels(record, held.lengths[e])])
-        pointed = phase[(unit(predicted[rows]) @ unit(held.z[rows]).T).argmax(axis=-1)]
+        pointed = phase[(unit_rows(predicted[rows]) @ unit_rows(held.z[rows]).T).argmax(axis=-1)]
         same += int((pointed == phase).sum())
         ahead += int((pointed > phase).sum())
         ahead_first += int((pointed[phase == 0] > 0).sum())

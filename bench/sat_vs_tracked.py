@@ -24,16 +24,13 @@ import torch
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from xskill.eval.alignment import unit_rows  # noqa: E402
 from xskill.eval.rollout import TrackedPromptSkill  # noqa: E402
 from xskill.io.episode_store import EpisodeStore  # noqa: E402
 from xskill.io.tables import read_episodes, subtask_labels  # noqa: E402
 from xskill.sim.kitchen import N_ROBOT_JOINTS  # noqa: E402
 from xskill.stages.inputs import robot_observations, z_at_control_steps  # noqa: E402
 from xskill.train.policy import load_policy  # noqa: E402
-
-
-def unit(z: np.ndarray) -> np.ndarray:
-    return z / np.maximum(np.linalg.norm(z, axis=-1, keepdims=True), 1e-8)
 
 
 def robot_prompts(run: Path) -> dict[str, tuple[dict, np.ndarray, np.ndarray, list[str]]]:
@@ -62,7 +59,7 @@ def compare(run: Path) -> list[dict]:
     out = []
     for row in rows:
         prompt_obs, prompt_z, prompt_task, prompted = prompts[row["prompt_id"]]
-        unit_prompt = unit(prompt_z)
+        unit_prompt = unit_rows(prompt_z)
         arrays = store.get_episode(row["index"], ["z_pred", "sim_state"])
         states = robot_observations({"qpos": arrays["sim_state"][:, :N_ROBOT_JOINTS], "sim_state": arrays["sim_state"]}, "state", None)
         tracker = TrackedPromptSkill(policy, prompt_obs, prompt_z)
@@ -71,8 +68,8 @@ def compare(run: Path) -> list[dict]:
         for t in range(len(tracked_index)):
             tracker({k: torch.from_numpy(v[t : t + 1]) for k, v in states.items()}, [])
             tracked_index[t] = tracker.index
-        sat_index = (unit(arrays["z_pred"]) @ unit_prompt.T).argmax(-1)
-        cosine = (unit(arrays["z_pred"]) * unit_prompt[tracked_index]).sum(-1)
+        sat_index = (unit_rows(arrays["z_pred"]) @ unit_prompt.T).argmax(-1)
+        cosine = (unit_rows(arrays["z_pred"]) * unit_prompt[tracked_index]).sum(-1)
         order = {t: k for k, t in enumerate(prompted)}
         tracked_phase = np.array([order.get(t, -1) for t in prompt_task[tracked_index]])
         sat_phase = np.array([order.get(t, -1) for t in prompt_task[sat_index]])

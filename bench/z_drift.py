@@ -18,11 +18,8 @@ import numpy as np
 
 from xskill.config import load_profile
 from xskill.engine.pipeline import StageContext
+from xskill.eval.alignment import unit_rows
 from xskill.stages.inputs import robot_episodes
-
-
-def cosine(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.sum(a * b, -1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)
 
 
 def state(episode: dict) -> np.ndarray:
@@ -40,7 +37,7 @@ def main() -> None:
     train = robot_episodes(ctx, "state", "train")[1]
     records, prompts = robot_episodes(ctx, "state", "validation")
     for lag in args.lags:
-        same_demo = np.concatenate([cosine(ep["z"][lag:], ep["z"][:-lag]) for ep in train])
+        same_demo = np.concatenate([np.sum(unit_rows(ep["z"][lag:]) * unit_rows(ep["z"][:-lag]), -1) for ep in train])
         print(f"two z of one demonstration {lag} steps apart: mean cosine {same_demo.mean():.3f}")
     states = np.concatenate([state(ep) for ep in train])
     zs = np.concatenate([ep["z"] for ep in train])
@@ -49,7 +46,7 @@ def main() -> None:
     for record, prompt in zip(records, prompts, strict=True):
         query = state(prompt)[:: args.stride] / scale
         nearest = [int(np.argmin(((states - q) ** 2).sum(1))) for q in query]
-        c = cosine(prompt["z"][:: args.stride], zs[nearest])
+        c = np.sum(unit_rows(prompt["z"][:: args.stride]) * unit_rows(zs[nearest]), -1)
         print(f"validation prompt {' > '.join(record.tasks)}: cosine to the nearest training state's z "
               f"median {np.median(c):.3f}, mean {c.mean():.3f}, 10th percentile {np.percentile(c, 10):.3f}")
 

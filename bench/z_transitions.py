@@ -24,15 +24,12 @@ import pyarrow.parquet as pq
 
 from xskill.config import load_profile
 from xskill.engine.pipeline import StageContext
+from xskill.eval.alignment import unit_rows
 from xskill.io.episode_store import EpisodeStore
 from xskill.io.tables import NO_TASK, subtask_labels
 from xskill.stages.inputs import robot_episodes
 
 SEGMENT_START = 24  # steps: the start of a segment, where the clip still sees the previous sub-task
-
-
-def unit(z: np.ndarray) -> np.ndarray:
-    return z / np.maximum(np.linalg.norm(z, axis=-1, keepdims=True), 1e-8)
 
 
 def labelled_z(ctx: StageContext, split: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -66,8 +63,8 @@ def main() -> None:
     splits = {split: labelled_z(ctx, split) for split in ("train", "validation")}
     z, labels, _ = splits["train"]
     tasks = sorted(set(labels) - {NO_TASK})
-    centroids = unit(np.stack([unit(z[labels == t]).mean(0) for t in tasks]))
-    nearest = lambda zs: np.asarray(tasks)[(unit(zs) @ centroids.T).argmax(-1)]  # noqa: E731
+    centroids = unit_rows(np.stack([unit_rows(z[labels == t]).mean(0) for t in tasks]))
+    nearest = lambda zs: np.asarray(tasks)[(unit_rows(zs) @ centroids.T).argmax(-1)]  # noqa: E731
 
     print("| centroid cosine | " + " | ".join(tasks) + " |\n|---|" + "---|" * len(tasks))
     for t, row in zip(tasks, centroids @ centroids.T, strict=True):

@@ -6,20 +6,17 @@ from torch.nn import functional as F
 
 from xskill.data.imagined_lists import RetrievalPool, imagined_lists, sinkhorn_costs
 from xskill.data.windows import SkillAlignmentSamples
+from xskill.eval.alignment import unit_rows
 from xskill.train.sat import evaluate_sat, split_episodes, train_sat
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest
-
-
-def unit(x):
-    return x / np.linalg.norm(x, axis=-1, keepdims=True)
 
 
 def other_embodiment(skills, seed):
     """The same skills seen through another body: every z moved by one shared offset, so each
     skill's nearest neighbour is still itself but a reader of robot z is fed shifted tokens."""
     offset = np.random.default_rng(seed).normal(size=skills.shape[1]).astype(np.float32)
-    return unit(skills + unit(offset)).astype(np.float32)
+    return unit_rows(skills + unit_rows(offset)).astype(np.float32)
 
 
 def block_list(skills, order, block, rng, noise=0.02):
@@ -39,7 +36,7 @@ def test_transport_cost_is_zero_for_the_same_points_and_ranks_nearer_sets_first(
 
 def test_each_segment_is_retold_by_a_window_of_the_same_skill():
     rng = np.random.default_rng(0)
-    robot_skills = unit(rng.normal(size=(4, 8))).astype(np.float32)
+    robot_skills = unit_rows(rng.normal(size=(4, 8))).astype(np.float32)
     human_skills = other_embodiment(robot_skills, seed=1)
     orders = [rng.permutation(4) for _ in range(12)]
     robot = [block_list(robot_skills, order, 20, rng) for order in orders]

@@ -20,6 +20,11 @@ from __future__ import annotations
 import numpy as np
 
 
+def unit_rows(z: np.ndarray) -> np.ndarray:
+    """Each row (last axis) scaled to unit length (zero rows stay zero): the geometry the prototypes score."""
+    return z / np.linalg.norm(z, axis=-1, keepdims=True).clip(1e-12)
+
+
 def _entropy(counts: np.ndarray) -> float:
     p = counts[counts > 0] / counts.sum()
     return float(-(p * np.log(p)).sum())
@@ -55,8 +60,7 @@ def distribution_similarity(p: np.ndarray, q: np.ndarray) -> float:
 def _cosine_blocks(z_query: np.ndarray, z_ref: np.ndarray, block: int):
     """(rows, cosine similarities of those queries to every reference), `block` queries at a time:
     the whole matrix would not fit in memory for the kitchen's frames."""
-    query = z_query / np.linalg.norm(z_query, axis=1, keepdims=True).clip(1e-12)
-    ref = z_ref / np.linalg.norm(z_ref, axis=1, keepdims=True).clip(1e-12)
+    query, ref = unit_rows(z_query), unit_rows(z_ref)
     for start in range(0, len(query), block):
         yield slice(start, start + block), query[start : start + block] @ ref.T
 

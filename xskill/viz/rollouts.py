@@ -10,11 +10,12 @@ from collections import defaultdict
 import numpy as np
 import rerun as rr
 
+from xskill.eval.alignment import unit_rows
 from xskill.viz.colors import PREDICTED_COLOR, PROMPT_COLOR
 from xskill.viz.columns import frame_index, send_series, send_video
 from xskill.viz.run_outputs import RunOutputs
 from xskill.viz.skill_space import ROOT as SKILL_SPACE
-from xskill.viz.skill_space import SkillSpace, log_trajectory, unit
+from xskill.viz.skill_space import SkillSpace, log_trajectory
 
 ROOT = "rollouts"
 SHOWN_PER_CONDITION = 1  # every rollout's camera would make the recording grow with the evaluation
@@ -48,7 +49,7 @@ def log_rollout(rec: rr.RecordingStream, outputs: RunOutputs, space: SkillSpace 
         send_series(rec, f"{base}/{key}", data[key], [f"{key}[{i}]" for i in range(data[key].shape[1])])
     has_z = "z_pred" in data  # rollouts of a task- or un-conditioned policy have no z
     if has_z:
-        similarity = (unit(data["z_pred"]) * unit(data["z_prompt"])).sum(-1)
+        similarity = (unit_rows(data["z_pred"]) * unit_rows(data["z_prompt"])).sum(-1)
         send_series(rec, f"{base}/skill_similarity", similarity, ["cos(predicted z, prompt z)"])
     log_events(rec, f"{base}/events", row, len(data["action"]))
     prompt = outputs.record(row["prompt_embodiment"], row["prompt_id"])

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import rerun as rr
 
+from xskill.eval.alignment import unit_rows
 from xskill.io.tables import NO_TASK
 from xskill.viz.colors import EMBODIMENT_COLORS, prototype_color
 from xskill.viz.columns import frame_index
@@ -22,11 +23,6 @@ CURRENT_RADIUS = rr.Radius.ui_points(7.0)
 PATH_RADIUS = rr.Radius.ui_points(1.0)
 
 
-def unit(z: np.ndarray) -> np.ndarray:
-    """Prototypes score the L2-normalised z, so that is the geometry worth projecting."""
-    return z / np.maximum(np.linalg.norm(z, axis=-1, keepdims=True), 1e-8)
-
-
 @dataclass
 class Projection:
     mean: np.ndarray
@@ -34,7 +30,7 @@ class Projection:
 
     @classmethod
     def fit(cls, z: np.ndarray) -> Projection:
-        points = unit(z).astype(np.float64)
+        points = unit_rows(z)  # prototypes score the normalised z: the geometry worth projecting.astype(np.float64)
         mean = points.mean(0)
         centred = points - mean
         # SVD of the (D, D) scatter matrix, not of the (N, D) frames: same directions, ~20x faster at N = 28k.
@@ -46,7 +42,7 @@ class Projection:
         return cls(mean, axes / reach if reach > 0 else axes)
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
-        return ((unit(z) - self.mean) @ self.axes.T).astype(np.float32)
+        return ((unit_rows(z) - self.mean) @ self.axes.T).astype(np.float32)
 
 
 @dataclass

@@ -122,25 +122,3 @@ def test_saved_policy_loads_with_weights_only_and_predicts_the_same(tmp_path):
     expected = policy.eval().predict_action(obs, z, generator=torch.Generator().manual_seed(1))
     actual = loaded.predict_action(obs, z, generator=torch.Generator().manual_seed(1))
     assert torch.equal(expected, actual)
-
-
-def test_prototype_policy_reads_z_only_through_its_prototypes_and_carries_them(tmp_path):
-    params = PolicyParams(obs="state", network="mlp", mlp_width=16, mlp_depth=2, z_input="prototypes", **TINY)
-    shapes = {"qpos": (9,), "object_qpos": (21,)}
-    with pytest.raises(ValueError, match="needs the skill prototypes"):
-        SkillConditionedDiffusionPolicy(shapes, 9, 6, params)
-    prototypes = torch.nn.functional.normalize(torch.randn(5, 6), dim=1)
-    policy = SkillConditionedDiffusionPolicy(shapes, 9, 6, params, z_prototypes=prototypes)
-    z = torch.randn(3, 6)
-    features = policy.skill_features(z)
-    assert features.shape == (3, 5)
-    torch.testing.assert_close(features.sum(dim=1), torch.ones(3))
-    torch.testing.assert_close(policy.skill_features(2.5 * z), features)  # the direction, not the length
-    assert policy.skill_features(prototypes[[3]]).argmax() == 3
-    obs = state_obs(3, params.obs_horizon)
-    torch.testing.assert_close(policy.condition(obs, z), policy.condition(obs, 4.0 * z))
-
-    save_policy(tmp_path / "policy.pt", policy)
-    loaded = load_policy(tmp_path / "policy.pt")
-    torch.testing.assert_close(loaded.z_prototypes, prototypes)
-    torch.testing.assert_close(loaded.skill_features(z), features)

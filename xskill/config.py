@@ -246,10 +246,6 @@ class PolicyParams(Section):
                           "exactly in step with the rollout)")
     z_noise: float = Field(0.0, ge=0, description="z policies, training only: N(0, z_noise) on every entry of each "
                            "window's z, in z's units (SAT's z is never exactly a demonstration's)")
-    z_input: Literal["raw", "prototypes"] = Field(
-        "raw", description="what a z policy reads of z: the vector itself, or its soft assignment to the skill "
-        "prototypes (softmax of the cosines over z_temperature; the z noise is added before)")
-    z_temperature: float = Field(0.1, gt=0, description="z_input prototypes: the softmax temperature")
     obs_horizon: int = Field(2, ge=1)
     pred_horizon: int = Field(16, ge=1)
     action_horizon: int = Field(8, ge=1, description="actions executed per chunk (execution: chunks)")

@@ -44,11 +44,9 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         z_dim: int,
         params: PolicyParams,
         tasks: Sequence[str] = (),
-        z_prototypes: torch.Tensor | None = None,
     ):
         """z_dim: width of the skill condition (0 for `condition: none`); tasks: the sub-task
-        vocabulary of a `condition: task` policy, in one-hot order; z_prototypes: (K, z_dim) unit
-        rows, the skill prototypes a `z_input: prototypes` policy reads z through."""
+        vocabulary of a `condition: task` policy, in one-hot order."""
         super().__init__()
         if params.obs_horizon - 1 + params.action_horizon > params.pred_horizon:
             raise ValueError("obs_horizon - 1 + action_horizon must not exceed pred_horizon")
@@ -65,14 +63,7 @@ class SkillConditionedDiffusionPolicy(nn.Module):
         self.obs_encoder = make_obs_encoder(params.obs, self.obs_shapes, params.image_feature,
                                             params.image_encoder, params.image_shift)
         self.action_normalizer = MinMaxNormalizer(action_dim)
-        reads_prototypes = params.condition == "z" and params.z_input == "prototypes"
-        if reads_prototypes and (z_prototypes is None or z_prototypes.shape[1:] != (z_dim,)):
-            raise ValueError(f"policy.z_input 'prototypes' needs the skill prototypes, (K, {z_dim}); got "
-                             f"{None if z_prototypes is None else tuple(z_prototypes.shape)}")
-        # a buffer, so a saved policy carries the prototypes it reads z through
-        self.register_buffer("z_prototypes", F.normalize(z_prototypes.detach().float(), dim=1) if reads_prototypes else None)
-        z_features = len(z_prototypes) if reads_prototypes else z_dim
-        cond_dim = params.obs_horizon * self.obs_encoder.out_dim + z_features
+        cond_dim = params.obs_horizon * self.obs_encoder.out_dim + z_dim
         if params.network == "mlp":
             self.model = MlpDenoiser(action_dim, params.pred_horizon, cond_dim, params.mlp_width, params.mlp_depth,
                                      params.mlp_film)
@@ -94,17 +85,13 @@ class SkillConditionedDiffusionPolicy(nn.Module):
             "action_dim": self.action_dim,
             "z_dim": self.z_dim,
             "tasks": self.tasks,
-            "prototypes": 0 if self.z_prototypes is None else len(self.z_prototypes),
             "params": self.params.model_dump(mode="json"),
         }
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> SkillConditionedDiffusionPolicy:
         shapes = {k: tuple(v) for k, v in config["obs_shapes"].items()}
-        count = config.get("prototypes", 0)  # their values come with the state dict
-        prototypes = torch.zeros(count, config["z_dim"]) if count else None
-        return cls(shapes, config["action_dim"], config["z_dim"], PolicyParams(**config["params"]), config["tasks"],
-                   prototypes)
+        return cls(shapes, config["action_dim"], config["z_dim"], PolicyParams(**config["params"]), config["tasks"])
 
     def fit_normalizers(self, obs: Mapping[str, np.ndarray], action: np.ndarray) -> None:
         """obs: the training data, (N, dim) per key (all frames of all episodes); action: the
@@ -126,14 +113,7 @@ class SkillConditionedDiffusionPolicy(nn.Module):
     def condition(self, obs: Mapping[str, torch.Tensor], z: torch.Tensor) -> torch.Tensor:
         """obs: (B, To, ...) per key, z: (B, D) -> (B, To * F + D)."""
         features = self.obs_encoder(obs).flatten(start_dim=1)
-        return torch.cat([features, self.skill_features(z.float())], dim=-1)
-
-    def skill_features(self, z: torch.Tensor) -> torch.Tensor:
-        """(B, D) z -> what the denoiser reads of it: z, or its soft assignment to the prototypes."""
-        if self.z_prototypes is None:
-            return z
-        cosines = F.normalize(z, dim=-1) @ self.z_prototypes.T
-        return torch.softmax(cosines / self.params.z_temperature, dim=-1)
+        return torch.cat([features, z.float()], dim=-1)
 
     def compute_loss(
         self,

@@ -10,7 +10,6 @@ import functools
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from xskill.config import Profile
 from xskill.engine.executor import progress_bar, training_progress
@@ -21,7 +20,6 @@ from xskill.stages.inputs import robot_episodes, task_vocabulary, write_trained_
 from xskill.train.checkpoint import pick_device
 from xskill.train.distributed import train_data_parallel
 from xskill.train.policy import save_policy, train_policy
-from xskill.train.skill_discovery import load_skill_model
 
 
 def with_condition(records: list[EpisodeRecord], episodes: list[dict], condition: str) -> tuple[list[dict], list[str]]:
@@ -80,14 +78,10 @@ def run(ctx: StageContext) -> dict:
         raise StageFailed("policy-train: no robot training episodes")
     episodes, tasks = with_condition(records, episodes, profile.policy.condition)
     check = closed_loop_check(ctx) if profile.policy.eval_every else None
-    prototypes = None
-    if profile.policy.condition == "z" and profile.policy.z_input == "prototypes":
-        prototypes = load_skill_model(ctx.upstream("skill-embed") / "model.pt", torch.device("cpu")).prototypes.weight
     with progress_bar() as bar:
         policy, curves = train_data_parallel(
             profile.engine.processes, pick_device(profile.engine.device), train_policy, episodes, profile.policy, ctx.work,
-            seed=profile.seed, progress=training_progress(bar, "policy-train"), tasks=tasks, check=check,
-            z_prototypes=prototypes)
+            seed=profile.seed, progress=training_progress(bar, "policy-train"), tasks=tasks, check=check)
     save_policy(ctx.out / "policy.pt", policy)
     write_trained_on(ctx.out / "trained_on.json", {"robot": records})
     curves.write(ctx.out / "curves.parquet")

@@ -55,17 +55,14 @@ def train_policy(
     *,
     tasks: Sequence[str] = (),
     check: Check | None = None,
-    z_prototypes: torch.Tensor | None = None,
 ) -> tuple[SkillConditionedDiffusionPolicy, CurveLog]:
-    """episodes: {"obs", "action", "z"} where z is the condition (z, one-hot over `tasks`, or empty);
-    z_prototypes: the skill prototypes, for `z_input: prototypes`."""
+    """episodes: {"obs", "action", "z"} where z is the condition (z, one-hot over `tasks`, or empty)."""
     device = torch.device(device)
     checkpoint_path = Path(workdir) / CHECKPOINT_NAME
     torch.manual_seed(seed)  # weight initialisation
 
     windows = PolicyWindows(episodes, params.obs_horizon, params.pred_horizon)
-    policy = SkillConditionedDiffusionPolicy(windows.obs_shapes, windows.action_dim, windows.z_dim, params, tasks,
-                                            z_prototypes)
+    policy = SkillConditionedDiffusionPolicy(windows.obs_shapes, windows.action_dim, windows.z_dim, params, tasks)
     lowdim = {k: torch.from_numpy(v[windows.obs_index]) for k, v in windows.obs.items() if k != "image"}
     chunks = policy.model_actions(lowdim, torch.from_numpy(windows.action[windows.action_index]))
     policy.fit_normalizers(windows.obs, chunks.numpy())

@@ -129,11 +129,13 @@ policy:
   # held-out error ~0.24): the policy learns to read z only as finely as SAT gives it. SAT lab on the
   # a74bc34 seed-0 z and SAT, validation orders, 20 rollouts, same / cross x1 / cross x1.5 / tracked:
   # 61.3 / 61.9 / 60.6 / 75.8 at 0.5 against 53.5 / 55.8 / 54.6 / 83.5 without, 58.5 / 58.3 / 56.9 /
-  # 75.4 at 0.25, 54.8 / 55.0 / 50.6 / 64.8 at 1.0; one draw so far (docs/lab/sat-lab.md).
+  # 75.4 at 0.25, 54.8 / 55.0 / 50.6 / 64.8 at 1.0 (docs/lab/sat-lab.md); chosen on the seed-0 draw,
+  # the test-order report has both seeds (docs/results/kitchen).
   z_noise: 0.5
   # Closed-loop checks (4 rollouts, ~6 s each) at a third, two thirds and the end of the ~28 350 steps:
-  # every 2000 steps they were 85 s of a 1252 s policy-train. They run the EMA copy with their own
-  # generators, so the trained weights do not depend on how often they run.
+  # every 2000 steps (14 checks) they were most of the ~100 s a 1252 s policy-train spent outside its
+  # training steps (an estimate: the saves and the loading are in that too). They run the EMA copy
+  # with their own generators, so the trained weights do not depend on how often they run.
   eval_every: 9500
   eval_rollouts: 4
 eval:

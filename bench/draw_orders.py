@@ -5,8 +5,12 @@ Candidates are random orders of `collect.tasks_per_episode` of the seven sub-tas
 training orders are; one is kept when the scripted operator completes it, as collect would record a
 prompt (no action noise), on every one of `--seeds` seeds. The paper's order is always a test
 order; the first kept candidates fill the other test slots, the next ones the validation slots.
+With `--every-first`, the draw goes on after those until every sub-task that can begin an order
+begins at least one validation order (one the operator completes alone from the start pose on every
+seed): a later candidate is kept only when no validation order begins with its first sub-task yet. The first sub-task decides how a prompt's skill list starts, and a validation set
+whose orders mostly begin alike cannot rank settings for the others.
 
-    python bench/draw_orders.py --profile kitchen --seed 28 --test 3 --validation 2
+    python bench/draw_orders.py --profile kitchen --seed 28 --test 3 --validation 2 [--every-first]
 """
 
 from __future__ import annotations
@@ -31,24 +35,42 @@ def main() -> None:
     parser.add_argument("--test", type=int, default=3, help="test orders, the paper's among them")
     parser.add_argument("--validation", type=int, default=2)
     parser.add_argument("--seeds", type=int, default=3, help="operator seeds an order must all complete")
+    parser.add_argument("--every-first", action="store_true",
+                        help="then more validation orders, until every sub-task begins at least one")
     args = parser.parse_args()
     profile = load_profile(args.profile)
     params = profile.collect
     variation = TeleopVariation(speed_range=(1 - params.speed_variation, 1 + params.speed_variation), action_noise=0.0)
     rng = np.random.default_rng(args.seed)
+
+    def completed(order: tuple[str, ...]) -> list[bool]:
+        return [demonstrate(order, seed=s, max_steps=profile.sim.max_steps, variation=variation,
+                            stuck_steps=params.stuck_steps, init_noise=profile.sim.init_noise).success
+                for s in range(args.seeds)]
+
     kept: list[tuple[str, ...]] = []
-    while len(kept) < args.test - 1 + args.validation:
+    test_slots = args.test - 1
+    # A sub-task the operator fails alone from the start pose on one of the seeds begins no order
+    # it completes on all of them (its first attempt does not depend on what follows).
+    firsts = {task for task in kitchen.TASKS if args.every_first and all(completed((task,)))}
+    if args.every_first:
+        print(json.dumps({"can_begin": sorted(firsts)}), flush=True)
+
+    def firsts_missing() -> set[str]:
+        return firsts - {order[0] for order in kept[test_slots:]}
+
+    while len(kept) < test_slots + args.validation or (args.every_first and firsts_missing()):
         order = tuple(str(t) for t in rng.permutation(tuple(kitchen.TASKS))[: params.tasks_per_episode])
         if order == PAPER_ORDER or order in kept:
             continue
-        done = [demonstrate(order, seed=s, max_steps=profile.sim.max_steps, variation=variation,
-                            stuck_steps=params.stuck_steps, init_noise=profile.sim.init_noise).success
-                for s in range(args.seeds)]
+        if len(kept) >= test_slots + args.validation and order[0] not in firsts_missing():
+            continue
+        done = completed(order)
         print(json.dumps({"order": order, "completed": done}), flush=True)
         if all(done):
             kept.append(order)
-    test = [PAPER_ORDER, *kept[: args.test - 1]]
-    print(json.dumps({"held_out_orders": test, "validation_orders": kept[args.test - 1:]}))
+    test = [PAPER_ORDER, *kept[:test_slots]]
+    print(json.dumps({"held_out_orders": test, "validation_orders": kept[test_slots:]}))
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ collect:
   # Test orders (evaluate, `xskill report`) and validation orders (the labs, the in-training
   # closed-loop checks): never trained on. The paper's order is the first test order; the others were
   # drawn once, keeping the orders the scripted operator completed on 3 of 3 seeds:
-  #   python bench/draw_orders.py --profile kitchen --seed 28 --test 3 --validation 6
+  #   python bench/draw_orders.py --profile kitchen --seed 28 --test 3 --validation 6 --every-first
   held_out_orders:
     - [microwave, kettle, light_switch, slide_cabinet]
     - [microwave, light_switch, hinge_cabinet, bottom_burner]
@@ -31,6 +31,9 @@ collect:
     - [slide_cabinet, top_burner, hinge_cabinet, light_switch]
     - [kettle, light_switch, bottom_burner, hinge_cabinet]
     - [kettle, bottom_burner, light_switch, microwave]
+    - [top_burner, light_switch, kettle, slide_cabinet]
+    - [light_switch, bottom_burner, slide_cabinet, top_burner]
+    - [microwave, hinge_cabinet, slide_cabinet, light_switch]
 augment:
   size: 124
   crop: 112

@@ -22,10 +22,13 @@ collect:
   # Test orders (evaluate, `xskill report`) and validation orders (the labs, the in-training
   # closed-loop checks): never trained on. The paper's order is the first test order; the others were
   # drawn once, keeping the orders the scripted operator completed on 3 of 3 seeds:
-  #   python bench/draw_orders.py --profile kitchen --seed 28 --test 3 --validation 6
+  #   python bench/draw_orders.py --profile kitchen --seed 28 --test 3 --validation 6 --every-first
   # Six validation orders, the first two as before: with those two alone (both start with the
   # kettle) the task-conditioned policy sat at 0.94-0.98 in the policy lab, too near the ceiling to
-  # rank its settings (docs/lab/policy-lab.md).
+  # rank its settings (docs/lab/policy-lab.md). Then three more, so that every sub-task the operator
+  # can begin with begins one (the bottom burner fails alone from the start pose on seed 0): on the
+  # six, four beginning with the kettle, the sphere prompt scored as the robot prompt through SAT,
+  # so no lever of the cross-embodiment gap could be ranked there (docs/lab/sat-lab.md).
   held_out_orders:
     - [microwave, kettle, light_switch, slide_cabinet]
     - [microwave, light_switch, hinge_cabinet, bottom_burner]
@@ -37,6 +40,9 @@ collect:
     - [slide_cabinet, top_burner, hinge_cabinet, light_switch]
     - [kettle, light_switch, bottom_burner, hinge_cabinet]
     - [kettle, bottom_burner, light_switch, microwave]
+    - [top_burner, light_switch, kettle, slide_cabinet]
+    - [light_switch, bottom_burner, slide_cabinet, top_burner]
+    - [microwave, hinge_cabinet, slide_cabinet, light_switch]
 augment:
   # 64 px frames: a third of the encoder's cost at 112 px, and doors, kettle and sphere stay visible.
   size: 72

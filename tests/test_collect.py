@@ -12,7 +12,7 @@ def test_test_and_validation_orders_only_in_their_prompt_sets():
     slots = plan_slots(profile)
     held_out = {tuple(o) for o in profile.collect.held_out_orders}
     validation = {tuple(o) for o in profile.collect.validation_orders}
-    assert len(held_out) == 3 and len(validation) == 6 and not held_out & validation
+    assert len(held_out) == 3 and len(validation) == 9 and not held_out & validation
     assert all(s.order not in held_out | validation and len(s.order) == 4 for s in slots if s.split == "train")
     assert sorted(s.order for s in slots if s.split == "prompt") == sorted([o for o in held_out for _ in range(3)])
     assert sorted(s.order for s in slots if s.split == "validation") == sorted([o for o in validation for _ in range(3)])

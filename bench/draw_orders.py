@@ -52,14 +52,15 @@ def main() -> None:
     test_slots = args.test - 1
     # A sub-task the operator fails alone from the start pose on one of the seeds begins no order
     # it completes on all of them (its first attempt does not depend on what follows).
-    firsts = {task for task in kitchen.TASKS if args.every_first and all(completed((task,)))}
+    firsts: set[str] = set()
     if args.every_first:
+        firsts = {task for task in kitchen.TASKS if all(completed((task,)))}
         print(json.dumps({"can_begin": sorted(firsts)}), flush=True)
 
     def firsts_missing() -> set[str]:
         return firsts - {order[0] for order in kept[test_slots:]}
 
-    while len(kept) < test_slots + args.validation or (args.every_first and firsts_missing()):
+    while len(kept) < test_slots + args.validation or firsts_missing():
         order = tuple(str(t) for t in rng.permutation(tuple(kitchen.TASKS))[: params.tasks_per_episode])
         if order == PAPER_ORDER or order in kept:
             continue

@@ -6,8 +6,9 @@ training orders are; one is kept when the scripted operator completes it, as col
 prompt (no action noise), on every one of `--seeds` seeds. The paper's order is always a test
 order; the first kept candidates fill the other test slots, the next ones the validation slots.
 With `--every-first`, the draw goes on after those until every sub-task that can begin an order
-begins at least one validation order (one the operator completes alone from the start pose on every
-seed): a later candidate is kept only when no validation order begins with its first sub-task yet. The first sub-task decides how a prompt's skill list starts, and a validation set
+(one the operator completes alone from the start pose on every seed) begins at least one
+validation order: a later candidate is kept only when no validation order begins with its first
+sub-task yet. The first sub-task decides how a prompt's skill list starts, and a validation set
 whose orders mostly begin alike cannot rank settings for the others.
 
     python bench/draw_orders.py --profile kitchen --seed 28 --test 3 --validation 2 [--every-first]

@@ -37,7 +37,7 @@ def main() -> None:
     parser.add_argument("--validation", type=int, default=2)
     parser.add_argument("--seeds", type=int, default=3, help="operator seeds an order must all complete")
     parser.add_argument("--every-first", action="store_true",
-                        help="then more validation orders, until every sub-task begins at least one")
+                        help="then more validation orders, until every sub-task that can begin one does")
     args = parser.parse_args()
     profile = load_profile(args.profile)
     params = profile.collect
@@ -51,6 +51,7 @@ def main() -> None:
 
     kept: list[tuple[str, ...]] = []
     test_slots = args.test - 1
+    first_slots = test_slots + args.validation  # filled in draw order, before any --every-first draw
     # A sub-task the operator fails alone from the start pose on one of the seeds begins no order
     # it completes on all of them (its first attempt does not depend on what follows).
     firsts: set[str] = set()
@@ -61,11 +62,11 @@ def main() -> None:
     def firsts_missing() -> set[str]:
         return firsts - {order[0] for order in kept[test_slots:]}
 
-    while len(kept) < test_slots + args.validation or firsts_missing():
+    while len(kept) < first_slots or firsts_missing():
         order = tuple(str(t) for t in rng.permutation(tuple(kitchen.TASKS))[: params.tasks_per_episode])
         if order == PAPER_ORDER or order in kept:
             continue
-        if len(kept) >= test_slots + args.validation and order[0] not in firsts_missing():
+        if len(kept) >= first_slots and order[0] not in firsts_missing():
             continue
         done = completed(order)
         print(json.dumps({"order": order, "completed": done}), flush=True)

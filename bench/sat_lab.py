@@ -66,8 +66,8 @@ from xskill.stages.evaluate import plan_jobs, prompt_skills, run_rollouts  # noq
 from xskill.stages.inputs import (  # noqa: E402
     augmented_stores,
     episodes_by_embodiment,
+    human_lists_at_speeds,
     human_prompt_z,
-    human_skill_lists,
     robot_episodes,
     z_at_control_steps,
 )
@@ -149,7 +149,8 @@ def train(args) -> None:
             print(f"{args.name}: step {step}/{total} loss {row['loss']:.4f}", flush=True)
 
     started = time.perf_counter()
-    human_lists = human_skill_lists(ctx)[1] if profile.sat.imagined_share > 0 else []
+    human_lists = (human_lists_at_speeds(ctx, skill_model, profile.sat.imagined_speeds)[1]
+                   if profile.sat.imagined_share > 0 else {})
     sat, curve, heldout = train_sat(episodes, profile.sat, workdir, "cpu", profile.seed, progress, prototypes=prototypes,
                                     human_lists=human_lists)
     train_s = time.perf_counter() - started

@@ -48,6 +48,21 @@ def test_each_segment_is_retold_by_a_window_of_the_same_skill():
         assert (nearest == np.repeat(order, 20)).mean() > 0.95
 
 
+def test_a_list_retold_from_faster_videos_is_as_short_as_theirs():
+    """Human videos played 2x faster give half as many z: each segment of n robot steps is retold
+    by n / 2 of theirs, still of the same skill."""
+    rng = np.random.default_rng(0)
+    robot_skills = unit_rows(rng.normal(size=(4, 8))).astype(np.float32)
+    human_skills = other_embodiment(robot_skills, seed=1)
+    orders = [rng.permutation(4) for _ in range(12)]
+    robot = [block_list(robot_skills, order, 20, rng) for order in orders]
+    human_at_2x = [block_list(human_skills, rng.permutation(4), 15, rng) for _ in range(12)]
+    retold = imagined_lists(robot, human_at_2x, segments=4, speed=2.0)
+    for order, z in zip(orders, retold, strict=True):
+        assert z.shape == (40, 8)
+        assert ((z @ human_skills.T).argmax(axis=1) == np.repeat(order, 10)).mean() > 0.95
+
+
 def test_a_demonstration_is_never_retold_from_its_own_twin():
     """Paired twins identical to their robot lists would cost nothing; the halves keep them out."""
     rng = np.random.default_rng(0)
@@ -79,7 +94,7 @@ def test_sat_trained_on_imagined_lists_reads_the_other_embodiment(tmp_path):
     scores = {}
     for share in (0.0, 0.5):
         params = sat_params(imagined_share=share, imagined_segments=2)
-        sat, _, _ = train_sat(episodes, params, tmp_path / str(share), "cpu", seed=0, human_lists=human)
+        sat, _, _ = train_sat(episodes, params, tmp_path / str(share), "cpu", seed=0, human_lists={1.0: human})
         scores[share] = evaluate_sat(sat, held, np.zeros(8, np.float32), seed=0, prototypes=skills)["prototype_match"]
     assert scores[0.5] > 0.9 and scores[0.5] > scores[0.0] + 0.25
 
@@ -87,4 +102,7 @@ def test_sat_trained_on_imagined_lists_reads_the_other_embodiment(tmp_path):
 def test_imagined_lists_need_the_other_embodiment(tmp_path):
     episodes, _ = two_skill_episodes(4)
     with pytest.raises(ValueError, match="two training videos of each embodiment"):
-        train_sat(episodes, sat_params(imagined_share=0.5), tmp_path, "cpu", seed=0, human_lists=[])
+        train_sat(episodes, sat_params(imagined_share=0.5), tmp_path, "cpu", seed=0, human_lists={1.0: []})
+    with pytest.raises(ValueError, match=r"z lists at speeds \[1.5\]"):
+        train_sat(episodes, sat_params(imagined_share=0.5, imagined_speeds=[1.0, 1.5]), tmp_path, "cpu", seed=0,
+                  human_lists={1.0: []})

@@ -212,6 +212,10 @@ class SatParams(Section):
         0.0, ge=0, le=1, description="share of robot demos that, each epoch, read an imagined skill list retold from "
         "the human training videos instead of their own (RHyME); 0: robot lists only (the paper's)")
     imagined_segments: int = Field(4, ge=1, description="parts a robot list is cut into for retelling")
+    imagined_speeds: list[PositiveFloat] = Field(
+        [1.0], min_length=1, description="playback speeds of the human training videos that imagined lists are "
+        "retold from (faster: fewer z, each spanning more motion, as a faster prompt gives them); each epoch a "
+        "retold list reads one speed drawn uniformly")
     list_speeds: tuple[PositiveFloat, PositiveFloat] = Field(
         (1.0, 1.0), description="each epoch, every skill list SAT reads is replayed at a speed drawn log-uniformly "
         "from this range (2: every other skill vector), as a faster or slower prompt shows it; (1, 1): as recorded")

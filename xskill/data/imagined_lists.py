@@ -7,6 +7,10 @@ same length, whose z set is nearest in entropic optimal-transport cost (cosine d
 retrieved windows, concatenated, are a human-embodiment list of the same demonstration that SAT
 can learn to read with the robot's own z as targets.
 
+Retold from human videos played faster (`speed` > 1: their z embedded from every `speed`-th
+frame), a part of L robot steps is replaced by a window of L / speed human steps, so the list is
+as short as a faster prompt's and its z span as much motion.
+
 No pairing is used: the training lists are split by index into two halves, and the robot lists
 of each half are retold from the human lists of the other. Where the human videos are paired
 re-renders of the robot episodes (the kitchen), a demonstration's own twin is therefore never
@@ -68,18 +72,19 @@ class RetrievalPool:
         index = self.offsets[which, None] + first[:, None] + np.stack([point_offsets(n) for n in spans])
         return which, first, self.unit[torch.from_numpy(index)]
 
-    def retell(self, own: np.ndarray, segments: int) -> np.ndarray:
-        """One list (L, D) retold: each of its `segments` parts replaced by the window of the same
-        length with the lowest transport cost."""
+    def retell(self, own: np.ndarray, segments: int, speed: float = 1.0) -> np.ndarray:
+        """One list (L, D) retold: each of its `segments` parts, of n steps, replaced by the window
+        of n / speed steps (the pool's lists are of videos played at `speed`) with the lowest
+        transport cost."""
         own = np.asarray(own, dtype=np.float32)
         bounds = np.linspace(0, len(own), min(segments, len(own)) + 1).round().astype(np.int64)
         parts = []
         for start, end in zip(bounds[:-1], bounds[1:], strict=True):
-            length = int(end - start)
-            which, first, points = self.windows(length)
+            length, retold_length = int(end - start), max(round((end - start) / speed), 1)
+            which, first, points = self.windows(retold_length)
             query = F.normalize(torch.as_tensor(own[start:end][point_offsets(length)]), dim=-1)
             best = int(sinkhorn_costs(query, points).argmin())
-            parts.append(self.lists[which[best]][first[best] : first[best] + length])
+            parts.append(self.lists[which[best]][first[best] : first[best] + retold_length])
         return np.concatenate(parts)
 
 
@@ -88,9 +93,11 @@ def halves(count: int) -> tuple[np.ndarray, np.ndarray]:
     return np.arange(count // 2), np.arange(count // 2, count)
 
 
-def imagined_lists(own_lists: Sequence[np.ndarray], other_lists: Sequence[np.ndarray], segments: int) -> list[np.ndarray]:
+def imagined_lists(own_lists: Sequence[np.ndarray], other_lists: Sequence[np.ndarray], segments: int,
+                   speed: float = 1.0) -> list[np.ndarray]:
     """Each robot list retold from the other embodiment's lists of the other half by index.
-    own_lists and other_lists: each embodiment's training z lists in episode-index order."""
+    own_lists and other_lists: each embodiment's training z lists in episode-index order, the
+    other's embedded from its videos played at `speed`."""
     if len(own_lists) < 2 or len(other_lists) < 2:
         raise ValueError("imagined skill lists need at least two training videos of each embodiment")
     own_first, own_second = halves(len(own_lists))
@@ -99,5 +106,5 @@ def imagined_lists(own_lists: Sequence[np.ndarray], other_lists: Sequence[np.nda
     for own_half, pool_half in ((own_first, other_second), (own_second, other_first)):
         pool = RetrievalPool([other_lists[k] for k in pool_half])
         for i in own_half:
-            out[i] = pool.retell(own_lists[i], segments)
+            out[i] = pool.retell(own_lists[i], segments, speed)
     return out

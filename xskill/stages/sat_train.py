@@ -2,9 +2,9 @@
 robot's current state and says which skill to execute now.
 
 Trained on the robot training episodes (MSE to the episode's own z_t), reading their own skill
-lists and, with `sat.imagined_share`, lists retold from the human training videos; a share of
-episodes is held out to report prediction error, cosine similarity and how often the predicted z
-falls on the target's prototype.
+lists and, with `sat.imagined_share`, lists retold from the human training videos (played at
+`sat.imagined_speeds`); a share of episodes is held out to report prediction error, cosine
+similarity and how often the predicted z falls on the target's prototype.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import torch
 
 from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
-from xskill.stages.inputs import human_skill_lists, robot_episodes, write_trained_on
+from xskill.stages.inputs import human_lists_at_speeds, robot_episodes, write_trained_on
 from xskill.train.checkpoint import pick_device
 from xskill.train.distributed import train_data_parallel
 from xskill.train.sat import save_sat, train_sat
@@ -29,12 +29,12 @@ def run(ctx: StageContext) -> dict:
     if len(episodes) < 2:
         raise StageFailed("sat-train: needs at least two robot training episodes (one is held out)")
     trained_on = {"robot": records}
-    human_lists = []
-    if profile.sat.imagined_share > 0:
-        trained_on["human"], human_lists = human_skill_lists(ctx)
-        if len(human_lists) < 2:
-            raise StageFailed("sat-train: sat.imagined_share needs at least two human training videos")
     skill_model = load_skill_model(ctx.upstream("skill-embed") / "model.pt", torch.device("cpu"))
+    human_lists = {}
+    if profile.sat.imagined_share > 0:
+        trained_on["human"], human_lists = human_lists_at_speeds(ctx, skill_model, profile.sat.imagined_speeds)
+        if len(trained_on["human"]) < 2:
+            raise StageFailed("sat-train: sat.imagined_share needs at least two human training videos")
     prototypes = skill_model.prototypes.weight.detach().numpy()
     with progress_bar() as bar:
         sat, curves, metrics = train_data_parallel(

@@ -5,7 +5,8 @@ its prediction and the demo's own z_t. The skill tokens are re-drawn every epoch
 them once per episode, so SAT saw a single subset of each demo). The paper's lists are the robot
 demo's own; with `imagined_share` a share of the demos read, each epoch, their list retold from
 the human training videos (`xskill.data.imagined_lists`), so SAT also learns to read the other
-embodiment's z. With `list_speeds` and `list_dropout` each epoch's lists are replayed at random
+embodiment's z; with several `imagined_speeds`, each retold list is drawn from the videos played at
+one of them, as a faster prompt would show them. With `list_speeds` and `list_dropout` each epoch's lists are replayed at random
 speeds and thinned, as a prompt played faster (or shown by a slower demonstrator) gives them.
 Whole episodes are held out, because frames of one episode are near-duplicates: a frame-level
 split would measure memorisation. Checkpoint and resume work as in the policy loop.
@@ -14,7 +15,7 @@ split would measure memorisation. Checkpoint and resume work as in the policy lo
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -56,22 +57,29 @@ def train_sat(
     progress: Progress | None = None,
     *,
     prototypes: np.ndarray | None = None,
-    human_lists: Sequence[np.ndarray] = (),
+    human_lists: Mapping[float, Sequence[np.ndarray]] | None = None,
 ) -> tuple[SkillAlignmentTransformer, CurveLog, dict[str, float]]:
     """episodes: {"obs", "z"} per robot episode (actions unused), in index order. prototypes
     (K, D), optional: adds the held-out share of predictions whose nearest prototype is the
-    target's. human_lists: the human training videos' z lists in index order, which imagined
-    lists are retold from (needed when params.imagined_share > 0)."""
+    target's. human_lists: at each of params.imagined_speeds, the human training videos' z lists in
+    index order as that speed shows them, which imagined lists are retold from (needed when
+    params.imagined_share > 0)."""
     device = torch.device(device)
     checkpoint_path = Path(workdir) / CHECKPOINT_NAME
     torch.manual_seed(seed)  # weight initialisation
 
     train_ids, held_ids = split_episodes(len(episodes), params.holdout_fraction, seed)
     train_set = SkillAlignmentSamples([episodes[i] for i in train_ids])
-    retold = None
+    retold = None  # per imagined speed, the training demos' retold lists
     if params.imagined_share > 0:
-        retold_all = imagined_lists([ep["z"] for ep in episodes], human_lists, params.imagined_segments)
-        retold = [retold_all[i] for i in train_ids]
+        human_lists = human_lists or {}
+        missing = [speed for speed in params.imagined_speeds if speed not in human_lists]
+        if missing:
+            raise ValueError(f"imagined skill lists need the human training videos' z lists at speeds {missing}")
+        retold = []
+        for speed in params.imagined_speeds:
+            retold_all = imagined_lists([ep["z"] for ep in episodes], human_lists[speed], params.imagined_segments, speed)
+            retold.append([retold_all[i] for i in train_ids])
     sat = SkillAlignmentTransformer(params.obs, train_set.obs_shapes, train_set.z_dim, params, params.image_feature)
     sat.obs_encoder.fit_normalizers(train_set.obs, params.obs_range_floor)
     sat.to(device).train()
@@ -105,7 +113,11 @@ def train_sat(
         batches = epoch_batches(epoch_rng)
         if retold is not None:  # drawn after the batches, so imagined_share 0 trains as before
             reads_retold = epoch_rng.random(len(train_ids)) < params.imagined_share
-            retold_tokens = train_set.draw_skill_tokens(params.tokens, epoch_rng, vary(retold))
+            chosen = retold[0]
+            if len(retold) > 1:  # a generator of its own, so one speed trains as before
+                speed_of = np.random.default_rng([seed, epoch, 2]).integers(len(retold), size=len(train_ids))
+                chosen = [retold[k][i] for i, k in enumerate(speed_of)]
+            retold_tokens = train_set.draw_skill_tokens(params.tokens, epoch_rng, vary(chosen))
             skill_tokens = np.where(reads_retold[:, None, None], retold_tokens, skill_tokens)
         for indices in batches[step - epoch * steps_per_epoch :]:  # skips what a resumed run already did
             batch = to_torch(train_set.batch(indices, skill_tokens), device)

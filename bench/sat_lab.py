@@ -66,11 +66,11 @@ from xskill.stages.evaluate import plan_jobs, prompt_skills, run_rollouts  # noq
 from xskill.stages.inputs import (  # noqa: E402
     augmented_stores,
     episodes_by_embodiment,
-    human_lists_at_speeds,
     human_prompt_z,
     robot_episodes,
     z_at_control_steps,
 )
+from xskill.stages.sat_train import human_lists_at_speeds  # noqa: E402
 from xskill.train.policy import load_policy, save_policy  # noqa: E402
 from xskill.train.sat import evaluate_sat, load_sat, predict_steps, save_sat, split_episodes, train_sat  # noqa: E402
 from xskill.train.skill_discovery import load_skill_model  # noqa: E402

@@ -10,7 +10,6 @@ import torch
 
 from xskill.data.frames import center_crop, speed_up
 from xskill.data.sources import ArrayFrameSource
-from xskill.engine.executor import progress_bar
 from xskill.engine.pipeline import StageContext
 from xskill.io.episode_store import EpisodeStore
 from xskill.io.tables import NO_TASK, EpisodeRecord, read_episodes, subtask_labels
@@ -101,25 +100,6 @@ def human_prompt_z(ctx: StageContext, skill_model: SkillModel, human: EpisodeRec
     frames = augmented_stores(ctx)["human"].get_episode(human.index, ["image"])["image"]
     source = ArrayFrameSource([frames[speed_up(len(frames), speed)]])
     return embed_source(skill_model, source, ctx.profile.skill, ctx.profile.augment, torch.device("cpu"), "human")[0]
-
-
-def human_lists_at_speeds(ctx: StageContext, skill_model: SkillModel, speeds: list[float],
-                          split: str = "train") -> tuple[list[EpisodeRecord], dict[float, list[np.ndarray]]]:
-    """The human videos of a split and their z lists at each playback speed, as `human_prompt_z`
-    gives them: the cached lists at 1x, faster ones embedded again (with a progress bar)."""
-    records, cached = human_skill_lists(ctx, split)
-    lists = {speed: cached for speed in speeds if speed == 1.0}
-    faster = [speed for speed in speeds if speed != 1.0]
-    if faster:
-        with progress_bar() as bar:
-            task = bar.add_task(f"{ctx.name}: human z at x{', x'.join(f'{s:g}' for s in faster)}",
-                                total=len(records) * len(faster), status="")
-            for speed in faster:
-                lists[speed] = []
-                for record in records:
-                    lists[speed].append(human_prompt_z(ctx, skill_model, record, speed))
-                    bar.advance(task)
-    return records, lists
 
 
 def demonstration_episode(index: int, tasks: list[str], task_ends: list[int], arrays: dict[str, np.ndarray],

@@ -12,15 +12,17 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import torch
 
 from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
-from xskill.stages.inputs import human_lists_at_speeds, robot_episodes, write_trained_on
+from xskill.io.tables import EpisodeRecord
+from xskill.stages.inputs import human_prompt_z, human_skill_lists, robot_episodes, write_trained_on
 from xskill.train.checkpoint import pick_device
 from xskill.train.distributed import train_data_parallel
 from xskill.train.sat import save_sat, train_sat
-from xskill.train.skill_discovery import load_skill_model
+from xskill.train.skill_discovery import SkillModel, load_skill_model
 
 
 def run(ctx: StageContext) -> dict:
@@ -47,3 +49,22 @@ def run(ctx: StageContext) -> dict:
     (ctx.out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     shutil.rmtree(ctx.work, ignore_errors=True)
     return {k: round(v, 4) if isinstance(v, float) else v for k, v in metrics.items()}
+
+
+def human_lists_at_speeds(ctx: StageContext, skill_model: SkillModel,
+                          speeds: list[float]) -> tuple[list[EpisodeRecord], dict[float, list[np.ndarray]]]:
+    """The human training videos and their z lists at each playback speed, as `human_prompt_z`
+    gives them: the cached lists at 1x, faster ones embedded again (with a progress bar)."""
+    records, cached = human_skill_lists(ctx)
+    lists = {speed: cached for speed in speeds if speed == 1.0}
+    faster = [speed for speed in speeds if speed != 1.0]
+    if faster:
+        with progress_bar() as bar:
+            task = bar.add_task(f"{ctx.name}: human z at x{', x'.join(f'{s:g}' for s in faster)}",
+                                total=len(records) * len(faster), status="")
+            for speed in faster:
+                lists[speed] = []
+                for record in records:
+                    lists[speed].append(human_prompt_z(ctx, skill_model, record, speed))
+                    bar.advance(task)
+    return records, lists

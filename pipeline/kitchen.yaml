@@ -95,6 +95,11 @@ sat:
   # 20 rollouts: same / cross x1 / cross x1.5 = 51.2 / 49.4 / 52.5 against 48.8 / 43.8 / 43.8 with
   # robot lists only; all retold lists (share 1.0) 36.9 / 40.0 / 39.4 (docs/lab/sat-lab.md).
   imagined_share: 0.5
+  # Each retold list drawn from the human videos at 1x or at 1.5x (their z embedded from every 1.5th
+  # frame, as a 1.5x prompt's are). SAT lab on the eef5ced z, nine validation orders, 20 rollouts:
+  # same / cross x1 / cross x1.5 = 64.0 / 63.9 / 60.3 against 62.1 / 54.3 / 49.0 at 1x alone
+  # (docs/lab/sat-lab.md). Retiming the z lists instead (`list_speeds`) lost.
+  imagined_speeds: [1.0, 1.5]
   # On the e7cb3c7 run's z (validation orders, 20 rollouts): at lr 1e-4 the loss was still falling
   # at the last step (0.060) and the sphere prompt scored 33.8 / 31.2; at 1e-3 (loss 0.034) 50.0 /
   # 46.9, the robot prompt 46.9 against 45.6 (docs/lab/sat-lab.md).

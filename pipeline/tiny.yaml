@@ -44,6 +44,7 @@ sat:
   epochs: 8
   batch: 128
   imagined_share: 0.5  # as kitchen
+  imagined_speeds: [1.0, 1.5]  # as kitchen
 policy:
   obs: state
   prediction: sample

@@ -54,15 +54,15 @@ def run(ctx: StageContext) -> dict:
 def human_lists_at_speeds(ctx: StageContext, skill_model: SkillModel,
                           speeds: list[float]) -> tuple[list[EpisodeRecord], dict[float, list[np.ndarray]]]:
     """The human training videos and their z lists at each playback speed, as `human_prompt_z`
-    gives them: the cached lists at 1x, faster ones embedded again (with a progress bar)."""
+    gives them: the cached lists at 1x, those at any other speed embedded again (with a progress bar)."""
     records, cached = human_skill_lists(ctx)
     lists = {speed: cached for speed in speeds if speed == 1.0}
-    faster = [speed for speed in speeds if speed != 1.0]
-    if faster:
+    embedded = [speed for speed in speeds if speed != 1.0]
+    if embedded:
         with progress_bar() as bar:
-            task = bar.add_task(f"{ctx.name}: human z at x{', x'.join(f'{s:g}' for s in faster)}",
-                                total=len(records) * len(faster), status="")
-            for speed in faster:
+            task = bar.add_task(f"{ctx.name}: human z at x{', x'.join(f'{s:g}' for s in embedded)}",
+                                total=len(records) * len(embedded), status="")
+            for speed in embedded:
                 lists[speed] = []
                 for record in records:
                     lists[speed].append(human_prompt_z(ctx, skill_model, record, speed))

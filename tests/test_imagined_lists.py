@@ -4,7 +4,7 @@ import torch
 from test_sat_training import sat_params, two_skill_episodes
 from torch.nn import functional as F
 
-from xskill.data.imagined_lists import RetrievalPool, imagined_lists, sinkhorn_costs
+from xskill.data.imagined_lists import RetrievalPool, drawn_list, imagined_lists, nearest_list, sinkhorn_costs
 from xskill.data.windows import SkillAlignmentSamples
 from xskill.eval.alignment import unit_rows
 from xskill.train.sat import evaluate_sat, split_episodes, train_sat
@@ -41,7 +41,7 @@ def test_each_segment_is_retold_by_a_window_of_the_same_skill():
     orders = [rng.permutation(4) for _ in range(12)]
     robot = [block_list(robot_skills, order, 20, rng) for order in orders]
     human = [block_list(human_skills, rng.permutation(4), 30, rng) for _ in range(12)]  # unpaired orders
-    retold = imagined_lists(robot, human, segments=4)
+    retold = [nearest_list(parts) for parts in imagined_lists(robot, human, segments=4)]
     for order, z in zip(orders, retold, strict=True):
         assert z.shape == (80, 8)
         nearest = (z @ human_skills.T).argmax(axis=1)
@@ -57,7 +57,7 @@ def test_a_list_retold_from_faster_videos_is_as_short_as_theirs():
     orders = [rng.permutation(4) for _ in range(12)]
     robot = [block_list(robot_skills, order, 20, rng) for order in orders]
     human_at_2x = [block_list(human_skills, rng.permutation(4), 15, rng) for _ in range(12)]
-    retold = imagined_lists(robot, human_at_2x, segments=4, speed=2.0)
+    retold = [nearest_list(parts) for parts in imagined_lists(robot, human_at_2x, segments=4, speed=2.0)]
     for order, z in zip(orders, retold, strict=True):
         assert z.shape == (40, 8)
         assert ((z @ human_skills.T).argmax(axis=1) == np.repeat(order, 10)).mean() > 0.95
@@ -68,7 +68,7 @@ def test_a_demonstration_is_never_retold_from_its_own_twin():
     rng = np.random.default_rng(0)
     robot = [rng.normal(size=(30, 8)).astype(np.float32) for _ in range(6)]
     twins = [z.copy() for z in robot]
-    retold = imagined_lists(robot, twins, segments=3)
+    retold = [drawn_list(parts, rng) for parts in imagined_lists(robot, twins, segments=3, candidates=2)]
     first_half, second_half = {0, 1, 2}, {3, 4, 5}
     pool = RetrievalPool(twins)
     for i, z in enumerate(retold):
@@ -77,6 +77,28 @@ def test_a_demonstration_is_never_retold_from_its_own_twin():
             which, first, _ = pool.windows(len(part))
             sources |= {int(k) for k, s in zip(which, first, strict=True) if np.array_equal(twins[k][s : s + len(part)], part)}
         assert sources and sources <= (second_half if i in first_half else first_half)
+
+
+def test_candidate_windows_come_from_different_videos_of_the_same_skill():
+    """Each part keeps the best window of as many human videos as asked, nearest first; a list
+    told again from them is another human's telling of the same skills."""
+    rng = np.random.default_rng(0)
+    robot_skills = unit_rows(rng.normal(size=(4, 8))).astype(np.float32)
+    human_skills = other_embodiment(robot_skills, seed=1)
+    orders = [rng.permutation(4) for _ in range(12)]
+    robot = [block_list(robot_skills, order, 20, rng) for order in orders]
+    human = [block_list(human_skills, rng.permutation(4), 30, rng) for _ in range(12)]
+    pool = RetrievalPool(human[6:])
+    parts = pool.retell(robot[0], segments=4, candidates=3)
+    assert [len(windows) for windows in parts] == [3, 3, 3, 3]
+    for windows, skill in zip(parts, orders[0], strict=True):
+        sources = {k for window in windows for k, z in enumerate(pool.lists) if any(
+            np.array_equal(z[s : s + 20], window) for s in range(len(z) - 19))}
+        assert len(sources) == 3  # three videos, not three shifts of one
+        assert all(((window @ human_skills.T).argmax(axis=1) == skill).mean() > 0.95 for window in windows)
+    assert np.array_equal(nearest_list(parts), nearest_list(pool.retell(robot[0], segments=4)))
+    told = {drawn_list(parts, rng).tobytes() for _ in range(10)}
+    assert len(told) > 1
 
 
 def test_sat_trained_on_imagined_lists_reads_the_other_embodiment(tmp_path):
@@ -92,11 +114,13 @@ def test_sat_trained_on_imagined_lists_reads_the_other_embodiment(tmp_path):
     held.z_lists = [block_list(human_skills, [int(np.argmax(ep["z"][0] @ skills.T)), int(np.argmax(ep["z"][-1] @ skills.T))],
                                10, rng) for ep in (episodes[i] for i in held_ids)]
     scores = {}
-    for share in (0.0, 0.5):
-        params = sat_params(imagined_share=share, imagined_segments=2)
-        sat, _, _ = train_sat(episodes, params, tmp_path / str(share), "cpu", seed=0, human_lists={1.0: human})
-        scores[share] = evaluate_sat(sat, held, np.zeros(8, np.float32), seed=0, prototypes=skills)["prototype_match"]
-    assert scores[0.5] > 0.9 and scores[0.5] > scores[0.0] + 0.25
+    for share, candidates in ((0.0, 1), (0.5, 1), (0.5, 3)):
+        params = sat_params(imagined_share=share, imagined_segments=2, imagined_candidates=candidates)
+        sat, _, _ = train_sat(episodes, params, tmp_path / f"{share}-{candidates}", "cpu", seed=0, human_lists={1.0: human})
+        match = evaluate_sat(sat, held, np.zeros(8, np.float32), seed=0, prototypes=skills)["prototype_match"]
+        scores[share, candidates] = match
+    assert scores[0.5, 1] > 0.9 and scores[0.5, 1] > scores[0.0, 1] + 0.25
+    assert scores[0.5, 3] > 0.9  # lists told again each epoch from other human videos read as well
 
 
 def test_imagined_lists_need_the_other_embodiment(tmp_path):

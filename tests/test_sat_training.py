@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
+import torch
 
 from xskill.config import SatParams
-from xskill.train.sat import split_episodes, train_sat, varied_skill_lists
+from xskill.train.sat import split_episodes, train_sat, training_observations, varied_skill_lists
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest
 
@@ -93,3 +94,12 @@ def test_varied_skill_lists_replay_each_list_at_its_own_speed_and_thin_it():
     thinned = varied_skill_lists(lists, rng, (1.0, 1.0), 0.5)
     assert 0.4 < np.mean([len(v) for v in thinned]) / 40 < 0.6
     assert min(len(v) for v in varied_skill_lists(lists[:5], rng, (1.0, 1.0), 0.99)) >= 1
+
+
+def test_joint_noise_reaches_the_joints_alone():
+    obs = {"qpos": torch.zeros(20000, 9), "object_qpos": torch.zeros(20000, 21)}
+    noised = training_observations(obs, SatParams(obs_noise=0.01, joint_noise=0.1), torch.Generator().manual_seed(0))
+    assert noised["qpos"].std().item() == pytest.approx((0.01**2 + 0.1**2) ** 0.5, rel=0.02)
+    assert noised["object_qpos"].std().item() == pytest.approx(0.01, rel=0.02)
+    plain = training_observations(obs, SatParams(obs_noise=0.01), torch.Generator().manual_seed(0))
+    assert plain["qpos"].std().item() == pytest.approx(0.01, rel=0.02)

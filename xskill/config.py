@@ -212,6 +212,9 @@ class SatParams(Section):
         0.0, ge=0, le=1, description="share of robot demos that, each epoch, read an imagined skill list retold from "
         "the human training videos instead of their own (RHyME); 0: robot lists only (the paper's)")
     imagined_segments: int = Field(4, ge=1, description="parts a robot list is cut into for retelling")
+    imagined_candidates: int = Field(
+        1, ge=1, description="human videos each part can be retold from: each epoch a part reads the best window of "
+        "one of the this many nearest videos, drawn uniformly; 1: always the nearest (RHyME's)")
     imagined_speeds: list[PositiveFloat] = Field(
         [1.0], min_length=1, description="playback speeds of the human training videos that imagined lists are "
         "retold from (faster: fewer z, each spanning more motion, as a faster prompt gives them); each epoch a "
@@ -229,6 +232,10 @@ class SatParams(Section):
     lr: float = Field(1e-4, gt=0)
     obs_range_floor: float = Field(0.2, gt=0, description="smallest range a low-dim obs dimension is normalised by")
     obs_noise: float = Field(0.01, ge=0, description="std of the training-time noise on low-dim observations")
+    joint_noise: float = Field(
+        0.0, ge=0, description="std of more training-time noise on the joint positions alone, on top of obs_noise: in "
+        "closed loop the arm leaves the demonstrated path, so SAT should read the skill off the objects and the list "
+        "rather than off where the arm is")
     holdout_fraction: float = Field(0.1, ge=0, lt=1)
     checkpoint_every: int = Field(200, ge=1)
 

@@ -5,7 +5,8 @@ elsewhere in the space. Following RHyME (arXiv 2409.06615), each robot training 
 `segments` equal parts; each part is replaced by the window of a human training list, of the
 same length, whose z set is nearest in entropic optimal-transport cost (cosine distance); the
 retrieved windows, concatenated, are a human-embodiment list of the same demonstration that SAT
-can learn to read with the robot's own z as targets.
+can learn to read with the robot's own z as targets. With several candidates a part keeps the
+best windows of that many human lists, and a list can be told again from any of them.
 
 Retold from human videos played faster (`speed` > 1: their z embedded from every `speed`-th
 frame), a part of L robot steps is replaced by a window of L / speed human steps, so the list is
@@ -72,10 +73,10 @@ class RetrievalPool:
         index = self.offsets[which, None] + first[:, None] + np.stack([point_offsets(n) for n in spans])
         return which, first, self.unit[torch.from_numpy(index)]
 
-    def retell(self, own: np.ndarray, segments: int, speed: float = 1.0) -> np.ndarray:
-        """One list (L, D) retold: each of its `segments` parts, of n steps, replaced by the window
-        of n / speed steps (the pool's lists are of videos played at `speed`) with the lowest
-        transport cost."""
+    def retell(self, own: np.ndarray, segments: int, speed: float = 1.0, candidates: int = 1) -> list[list[np.ndarray]]:
+        """One list (L, D) retold: for each of its `segments` parts, of n steps, the windows of
+        n / speed steps (the pool's lists are of videos played at `speed`) with the lowest transport
+        cost, each list's best window once, up to `candidates` of them, nearest first."""
         own = np.asarray(own, dtype=np.float32)
         bounds = np.linspace(0, len(own), min(segments, len(own)) + 1).round().astype(np.int64)
         parts = []
@@ -83,9 +84,21 @@ class RetrievalPool:
             length, retold_length = int(end - start), max(round((end - start) / speed), 1)
             which, first, points = self.windows(retold_length)
             query = F.normalize(torch.as_tensor(own[start:end][point_offsets(length)]), dim=-1)
-            best = int(sinkhorn_costs(query, points).argmin())
-            parts.append(self.lists[which[best]][first[best] : first[best] + retold_length])
-        return np.concatenate(parts)
+            ranked = np.argsort(sinkhorn_costs(query, points).numpy(), kind="stable")
+            _, first_of_each_list = np.unique(which[ranked], return_index=True)
+            best = ranked[np.sort(first_of_each_list)[:candidates]]
+            parts.append([self.lists[which[k]][first[k] : first[k] + retold_length] for k in best])
+        return parts
+
+
+def nearest_list(parts: Sequence[Sequence[np.ndarray]]) -> np.ndarray:
+    """A retold list from each part's nearest window."""
+    return np.concatenate([windows[0] for windows in parts])
+
+
+def drawn_list(parts: Sequence[Sequence[np.ndarray]], rng: np.random.Generator) -> np.ndarray:
+    """A retold list from one of each part's candidate windows, drawn uniformly."""
+    return np.concatenate([windows[rng.integers(len(windows))] for windows in parts])
 
 
 def halves(count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -94,17 +107,18 @@ def halves(count: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def imagined_lists(own_lists: Sequence[np.ndarray], other_lists: Sequence[np.ndarray], segments: int,
-                   speed: float = 1.0) -> list[np.ndarray]:
-    """Each robot list retold from the other embodiment's lists of the other half by index.
-    own_lists and other_lists: each embodiment's training z lists in episode-index order, the
-    other's embedded from its videos played at `speed`."""
+                   speed: float = 1.0, candidates: int = 1) -> list[list[list[np.ndarray]]]:
+    """Each robot list retold from the other embodiment's lists of the other half by index: per
+    list, per part, its candidate windows (`RetrievalPool.retell`). own_lists and other_lists: each
+    embodiment's training z lists in episode-index order, the other's embedded from its videos
+    played at `speed`."""
     if len(own_lists) < 2 or len(other_lists) < 2:
         raise ValueError("imagined skill lists need at least two training videos of each embodiment")
     own_first, own_second = halves(len(own_lists))
     other_first, other_second = halves(len(other_lists))
-    out: list[np.ndarray] = [np.empty(0)] * len(own_lists)
+    out: list[list[list[np.ndarray]]] = [[]] * len(own_lists)
     for own_half, pool_half in ((own_first, other_second), (own_second, other_first)):
         pool = RetrievalPool([other_lists[k] for k in pool_half])
         for i in own_half:
-            out[i] = pool.retell(own_lists[i], segments, speed)
+            out[i] = pool.retell(own_lists[i], segments, speed, candidates)
     return out

@@ -5,11 +5,13 @@ its prediction and the demo's own z_t. The skill tokens are re-drawn every epoch
 them once per episode, so SAT saw a single subset of each demo). The paper's lists are the robot
 demo's own; with `imagined_share` a share of the demos read, each epoch, their list retold from
 the human training videos (`xskill.data.imagined_lists`), so SAT also learns to read the other
-embodiment's z; with several `imagined_speeds`, each retold list is drawn from the videos played at
-one of them, as a faster prompt would show them. With `list_speeds` and `list_dropout` each epoch's lists are replayed at random
-speeds and thinned, as a prompt played faster (or shown by a slower demonstrator) gives them.
-Whole episodes are held out, because frames of one episode are near-duplicates: a frame-level
-split would measure memorisation. Checkpoint and resume work as in the policy loop.
+embodiment's z; with several `imagined_speeds`, each retold list is drawn from the videos played
+at one of them, as a faster prompt would show them; with `imagined_candidates` > 1 each epoch
+tells it again from other human videos. With `list_speeds` and `list_dropout` each epoch's lists
+are replayed at random speeds and thinned, as a prompt played faster (or shown by a slower
+demonstrator) gives them. Whole episodes are held out, because frames of one episode are
+near-duplicates: a frame-level split would measure memorisation. Checkpoint and resume work as
+in the policy loop.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import torch
 from torch.nn import functional as F
 
 from xskill.config import SatParams
-from xskill.data.imagined_lists import imagined_lists
+from xskill.data.imagined_lists import drawn_list, imagined_lists, nearest_list
 from xskill.data.windows import (
     Episode,
     SkillAlignmentSamples,
@@ -76,9 +78,10 @@ def train_sat(
         missing = [speed for speed in params.imagined_speeds if speed not in human_lists]
         if missing:
             raise ValueError(f"imagined skill lists need the human training videos' z lists at speeds {missing}")
-        retold = []
+        retold = []  # per speed, per training demo, per part: its candidate windows
         for speed in params.imagined_speeds:
-            retold_all = imagined_lists([ep["z"] for ep in episodes], human_lists[speed], params.imagined_segments, speed)
+            retold_all = imagined_lists([ep["z"] for ep in episodes], human_lists[speed], params.imagined_segments,
+                                        speed, params.imagined_candidates)
             retold.append([retold_all[i] for i in train_ids])
     sat = SkillAlignmentTransformer(params.obs, train_set.obs_shapes, train_set.z_dim, params, params.image_feature)
     sat.obs_encoder.fit_normalizers(train_set.obs, params.obs_range_floor)
@@ -117,11 +120,16 @@ def train_sat(
             if len(retold) > 1:  # a generator of its own, so one speed trains as before
                 speed_of = np.random.default_rng([seed, epoch, 2]).integers(len(retold), size=len(train_ids))
                 chosen = [retold[k][i] for i, k in enumerate(speed_of)]
+            if params.imagined_candidates > 1:  # the same: one candidate trains as before
+                candidate_rng = np.random.default_rng([seed, epoch, 3])
+                chosen = [drawn_list(parts, candidate_rng) for parts in chosen]
+            else:
+                chosen = [nearest_list(parts) for parts in chosen]
             retold_tokens = train_set.draw_skill_tokens(params.tokens, epoch_rng, vary(chosen))
             skill_tokens = np.where(reads_retold[:, None, None], retold_tokens, skill_tokens)
         for indices in batches[step - epoch * steps_per_epoch :]:  # skips what a resumed run already did
             batch = to_torch(train_set.batch(indices, skill_tokens), device)
-            obs = add_observation_noise(batch["obs"], params.obs_noise, noise_generator)
+            obs = training_observations(batch["obs"], params, noise_generator)
             optimizer.zero_grad(set_to_none=True)
             share_loss = functools.partial(sat_loss, sat, obs, batch["skill_tokens"], batch["demo_index"], batch["z"])
             (loss,) = ranks.backward(ranks.mean_part(share_loss, len(indices)), len(indices), sat.parameters())
@@ -141,6 +149,16 @@ def train_sat(
         held_set = SkillAlignmentSamples([episodes[i] for i in held_ids])
         metrics |= evaluate_sat(sat, held_set, train_set.z.mean(axis=0), seed, prototypes)
     return sat, curve, metrics
+
+
+def training_observations(obs: Mapping[str, torch.Tensor], params: SatParams,
+                          generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """A batch's observations as SAT trains on them: the evaluation's noise on every joint and
+    object position, and `joint_noise` more on the joints alone."""
+    obs = add_observation_noise(obs, params.obs_noise, generator)
+    if params.joint_noise and "qpos" in obs:
+        obs |= add_observation_noise({"qpos": obs["qpos"]}, params.joint_noise, generator)
+    return obs
 
 
 def varied_skill_lists(lists: Sequence[np.ndarray], rng: np.random.Generator, speeds: tuple[float, float],

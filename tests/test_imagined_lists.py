@@ -4,7 +4,7 @@ import torch
 from test_sat_training import sat_params, two_skill_episodes
 from torch.nn import functional as F
 
-from xskill.data.imagined_lists import RetrievalPool, drawn_list, imagined_lists, nearest_list, sinkhorn_costs
+from xskill.data.imagined_lists import RetrievalPool, drawn_list, imagined_lists, sinkhorn_costs
 from xskill.data.windows import SkillAlignmentSamples
 from xskill.eval.alignment import unit_rows
 from xskill.train.sat import evaluate_sat, split_episodes, train_sat
@@ -24,6 +24,18 @@ def block_list(skills, order, block, rng, noise=0.02):
     return (z + rng.normal(scale=noise, size=z.shape)).astype(np.float32)
 
 
+def unpaired_lists(human_block):
+    """12 robot lists of four skills in blocks of 20 steps, 12 human lists of the same skills in
+    other orders, in blocks of `human_block` steps."""
+    rng = np.random.default_rng(0)
+    robot_skills = unit_rows(rng.normal(size=(4, 8))).astype(np.float32)
+    human_skills = other_embodiment(robot_skills, seed=1)
+    orders = [rng.permutation(4) for _ in range(12)]
+    robot = [block_list(robot_skills, order, 20, rng) for order in orders]
+    human = [block_list(human_skills, rng.permutation(4), human_block, rng) for _ in range(12)]
+    return rng, human_skills, orders, robot, human
+
+
 def test_transport_cost_is_zero_for_the_same_points_and_ranks_nearer_sets_first():
     rng = np.random.default_rng(0)
     points = F.normalize(torch.as_tensor(rng.normal(size=(16, 8)), dtype=torch.float32), dim=-1)
@@ -35,13 +47,8 @@ def test_transport_cost_is_zero_for_the_same_points_and_ranks_nearer_sets_first(
 
 
 def test_each_segment_is_retold_by_a_window_of_the_same_skill():
-    rng = np.random.default_rng(0)
-    robot_skills = unit_rows(rng.normal(size=(4, 8))).astype(np.float32)
-    human_skills = other_embodiment(robot_skills, seed=1)
-    orders = [rng.permutation(4) for _ in range(12)]
-    robot = [block_list(robot_skills, order, 20, rng) for order in orders]
-    human = [block_list(human_skills, rng.permutation(4), 30, rng) for _ in range(12)]  # unpaired orders
-    retold = [nearest_list(parts) for parts in imagined_lists(robot, human, segments=4)]
+    rng, human_skills, orders, robot, human = unpaired_lists(30)
+    retold = [drawn_list(parts, rng) for parts in imagined_lists(robot, human, segments=4)]
     for order, z in zip(orders, retold, strict=True):
         assert z.shape == (80, 8)
         nearest = (z @ human_skills.T).argmax(axis=1)
@@ -51,13 +58,8 @@ def test_each_segment_is_retold_by_a_window_of_the_same_skill():
 def test_a_list_retold_from_faster_videos_is_as_short_as_theirs():
     """Human videos played 2x faster give half as many z: each segment of n robot steps is retold
     by n / 2 of theirs, still of the same skill."""
-    rng = np.random.default_rng(0)
-    robot_skills = unit_rows(rng.normal(size=(4, 8))).astype(np.float32)
-    human_skills = other_embodiment(robot_skills, seed=1)
-    orders = [rng.permutation(4) for _ in range(12)]
-    robot = [block_list(robot_skills, order, 20, rng) for order in orders]
-    human_at_2x = [block_list(human_skills, rng.permutation(4), 15, rng) for _ in range(12)]
-    retold = [nearest_list(parts) for parts in imagined_lists(robot, human_at_2x, segments=4, speed=2.0)]
+    rng, human_skills, orders, robot, human_at_2x = unpaired_lists(15)
+    retold = [drawn_list(parts, rng) for parts in imagined_lists(robot, human_at_2x, segments=4, speed=2.0)]
     for order, z in zip(orders, retold, strict=True):
         assert z.shape == (40, 8)
         assert ((z @ human_skills.T).argmax(axis=1) == np.repeat(order, 10)).mean() > 0.95
@@ -82,12 +84,7 @@ def test_a_demonstration_is_never_retold_from_its_own_twin():
 def test_candidate_windows_come_from_different_videos_of_the_same_skill():
     """Each part keeps the best window of as many human videos as asked, nearest first; a list
     told again from them is another human's telling of the same skills."""
-    rng = np.random.default_rng(0)
-    robot_skills = unit_rows(rng.normal(size=(4, 8))).astype(np.float32)
-    human_skills = other_embodiment(robot_skills, seed=1)
-    orders = [rng.permutation(4) for _ in range(12)]
-    robot = [block_list(robot_skills, order, 20, rng) for order in orders]
-    human = [block_list(human_skills, rng.permutation(4), 30, rng) for _ in range(12)]
+    rng, human_skills, orders, robot, human = unpaired_lists(30)
     pool = RetrievalPool(human[6:])
     parts = pool.retell(robot[0], segments=4, candidates=3)
     assert [len(windows) for windows in parts] == [3, 3, 3, 3]
@@ -96,7 +93,8 @@ def test_candidate_windows_come_from_different_videos_of_the_same_skill():
             np.array_equal(z[s : s + 20], window) for s in range(len(z) - 19))}
         assert len(sources) == 3  # three videos, not three shifts of one
         assert all(((window @ human_skills.T).argmax(axis=1) == skill).mean() > 0.95 for window in windows)
-    assert np.array_equal(nearest_list(parts), nearest_list(pool.retell(robot[0], segments=4)))
+    assert all(np.array_equal(windows[0], nearest) for windows, (nearest,) in zip(parts, pool.retell(robot[0], segments=4),
+                                                                                    strict=True))
     told = {drawn_list(parts, rng).tobytes() for _ in range(10)}
     assert len(told) > 1
 

@@ -91,13 +91,9 @@ class RetrievalPool:
         return parts
 
 
-def nearest_list(parts: Sequence[Sequence[np.ndarray]]) -> np.ndarray:
-    """A retold list from each part's nearest window."""
-    return np.concatenate([windows[0] for windows in parts])
-
-
 def drawn_list(parts: Sequence[Sequence[np.ndarray]], rng: np.random.Generator) -> np.ndarray:
-    """A retold list from one of each part's candidate windows, drawn uniformly."""
+    """A retold list from one of each part's candidate windows, drawn uniformly (with one
+    candidate, the nearest window)."""
     return np.concatenate([windows[rng.integers(len(windows))] for windows in parts])
 
 

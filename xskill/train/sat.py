@@ -25,7 +25,7 @@ import torch
 from torch.nn import functional as F
 
 from xskill.config import SatParams
-from xskill.data.imagined_lists import drawn_list, imagined_lists, nearest_list
+from xskill.data.imagined_lists import drawn_list, imagined_lists
 from xskill.data.windows import (
     Episode,
     SkillAlignmentSamples,
@@ -120,11 +120,8 @@ def train_sat(
             if len(retold) > 1:  # a generator of its own, so one speed trains as before
                 speed_of = np.random.default_rng([seed, epoch, 2]).integers(len(retold), size=len(train_ids))
                 chosen = [retold[k][i] for i, k in enumerate(speed_of)]
-            if params.imagined_candidates > 1:  # the same: one candidate trains as before
-                candidate_rng = np.random.default_rng([seed, epoch, 3])
-                chosen = [drawn_list(parts, candidate_rng) for parts in chosen]
-            else:
-                chosen = [nearest_list(parts) for parts in chosen]
+            candidate_rng = np.random.default_rng([seed, epoch, 3])  # its own: one candidate trains as before
+            chosen = [drawn_list(parts, candidate_rng) for parts in chosen]
             retold_tokens = train_set.draw_skill_tokens(params.tokens, epoch_rng, vary(chosen))
             skill_tokens = np.where(reads_retold[:, None, None], retold_tokens, skill_tokens)
         for indices in batches[step - epoch * steps_per_epoch :]:  # skips what a resumed run already did

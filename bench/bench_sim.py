@@ -2,12 +2,15 @@
 
     python bench/bench_sim.py [--episodes 120] [--seed 0] [--max-steps 480]
     python bench/bench_sim.py --order hinge_cabinet,slide_cabinet,kettle [--episodes 12]
+    python bench/bench_sim.py --order hinge_cabinet --episodes 30 --action-noise 0.02 --noise-phases pull
 
 Prints (a) sphere re-render frames/s against a bare mujoco.Renderer loop on the same model,
 camera and settings (target ratio >= 0.9), (b) ms/frame at 112 and 384 px, (c) the scripted
 teleoperator's per-sub-task reliability over random 4-task orders drawn from all seven tasks,
 (d) physics control steps/s, (e) open-loop replay of logged actions. With --order, only the
-outcome of each sub-task of that one order over --episodes seeds (0, 1, ...).
+outcome of each sub-task of that one order over --episodes seeds (0, 1, ...), optionally with
+DART noise on the executed actions in the given kinds of phase (how much a hand off the
+operator's path a motion survives).
 """
 
 import argparse
@@ -25,7 +28,7 @@ import numpy as np  # noqa: E402
 from xskill.sim.kitchen import KitchenEnv, load_kitchen_model, set_sim_state  # noqa: E402
 from xskill.sim.render import SceneRenderer, configure_fast_rendering, disable_costly_effects, free_camera  # noqa: E402
 from xskill.sim.sphere import load_sphere_model  # noqa: E402
-from xskill.sim.teleop import demonstrate, measure_reliability, random_task_order  # noqa: E402
+from xskill.sim.teleop import TeleopVariation, demonstrate, measure_reliability, random_task_order  # noqa: E402
 
 
 def bare_loop_fps(model: mujoco.MjModel, states: np.ndarray, size: int) -> float:
@@ -86,15 +89,17 @@ def bench_reliability(episodes: int, seed: int, max_steps: int) -> None:
     print(f"    share of all steps by phase: {shares}")
 
 
-def bench_order(order: list[str], seeds: int, max_steps: int) -> None:
+def bench_order(order: list[str], seeds: int, max_steps: int, variation: TeleopVariation) -> None:
     """Each sub-task's outcome in one task order over seeds 0..seeds-1: a failure the random
     orders of (c) rarely contain shows here."""
     outcomes: dict[str, list[str]] = {task: [] for task in order}
     for seed in range(seeds):
-        demo = demonstrate(order, seed=seed, max_steps=max_steps)
+        demo = demonstrate(order, seed=seed, max_steps=max_steps, variation=variation)
         for attempt in demo.task_attempts:
             outcomes[attempt.task].append("ok" if attempt.success else attempt.reason)
-    print(f"order {' -> '.join(order)}, {seeds} seeds, max_steps {max_steps}:")
+    noise = (f", action noise {variation.action_noise} in {'/'.join(variation.action_noise_phases)}"
+             if variation.action_noise else "")
+    print(f"order {' -> '.join(order)}, {seeds} seeds, max_steps {max_steps}{noise}:")
     for task, results in outcomes.items():
         failures = {reason: results.count(reason) for reason in results if reason != "ok"}
         print(f"    {task:15s} {results.count('ok')}/{len(results)} attempted succeed  "
@@ -144,9 +149,15 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-steps", type=int, default=480, help="step budget per demonstration (the profiles use 480)")
     parser.add_argument("--order", help="comma-separated task order: measure only it, over --episodes seeds")
+    parser.add_argument("--action-noise", type=float, default=0.0,
+                        help="with --order: rad, std of DART noise on the executed arm targets")
+    parser.add_argument("--noise-phases", default="reach",
+                        help="with --order: comma-separated kinds of phase the noise acts in (reach, pull, ...)")
     args = parser.parse_args()
     if args.order:
-        bench_order(args.order.split(","), args.episodes, args.max_steps)
+        variation = TeleopVariation(action_noise=args.action_noise,
+                                    action_noise_phases=tuple(args.noise_phases.split(",")))
+        bench_order(args.order.split(","), args.episodes, args.max_steps, variation)
         return
     states = demonstrate(["microwave", "kettle"], seed=0).sim_state
     bench_rerender(states)

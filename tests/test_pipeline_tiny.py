@@ -267,19 +267,19 @@ def test_z_transitions_reads_the_fed_z_at_each_transition_and_what_the_failures_
 
 def test_evaluate_on_ray_gives_the_same_rollouts(tiny_run):
     """The evaluate stage on a local Ray instance (engine.executor=ray): rollout for rollout what
-    the local process pool gave, with the same seeds."""
+    the local process pool gave, with the same seeds. Same settings, so the same rollouts share a
+    batch of policy calls: another batch size is another float path, and a rollout's completion
+    step can move by one."""
     ray = pytest.importorskip("ray", reason="the Ray executor is an optional extra: pip install -e '.[ray]'")
     run, _ = tiny_run
     local = pq.read_table(run / "evaluate" / "rollouts.parquet").to_pylist()
     result = runner.invoke(app, ["evaluate", "--run", "tiny", "--runs-dir", str(run.parent), "--set", "engine.executor=ray",
-                                 "--set", "eval.rollouts=1", "--set", "eval.tracked_cross_rollouts=1"],
-                           catch_exceptions=False)
+                                 "--force"], catch_exceptions=False)
     ray.shutdown()
     assert result.exit_code == 0, result.output
     on_ray = pq.read_table(run / "evaluate" / "rollouts.parquet").to_pylist()
-    first_seed = min(row["seed"] for row in local)
     keys = ("condition", "prompt_id", "seed", "completed", "completion_steps", "score")
-    expected = [{k: row[k] for k in keys} for row in local if row["seed"] == first_seed]
+    expected = [{k: row[k] for k in keys} for row in local]
     assert [{k: row[k] for k in keys} for row in on_ray] == expected and expected
 
 

@@ -27,6 +27,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 PROFILE_DIR = REPO_ROOT / "pipeline"
 DEFAULT_PROFILE = "tiny"
 
+# The kinds of phase the scripted operator's motions have (xskill/sim/skills.py: "kettle:reach").
+OperatorPhase = Literal["reach", "approach", "grasp", "pull", "push", "turn", "lift", "carry", "place", "release"]
 TaskName = Literal[
     "microwave", "kettle", "light_switch", "slide_cabinet", "hinge_cabinet", "bottom_burner", "top_burner"
 ]
@@ -80,6 +82,9 @@ class CollectParams(Section):
         0.0, ge=0.0, description="rad, std of a slowly varying offset on the executed arm targets of training "
         "demonstrations, not recorded (DART: the log shows the corrections a policy needs off the path)"
     )
+    action_noise_phases: list[OperatorPhase] = Field(
+        ["reach"], min_length=1, description="the kinds of operator phase the action noise acts in (reach: free motion "
+        "towards a handle; pull: a grasped door's swing); elsewhere it fades within a few steps")
     jpeg_quality: int = Field(90, ge=10, le=100)
 
 

@@ -112,6 +112,7 @@ class TeleopVariation:
     # rad, std of a slowly varying offset added to the executed arm targets but not recorded
     # (DART: the logged action is the operator's correction back from a perturbed state)
     action_noise: float = 0.0
+    action_noise_phases: tuple[str, ...] = ("reach",)  # the kinds of phase it acts in; it fades in the rest
 
     @classmethod
     def none(cls) -> "TeleopVariation":

@@ -87,8 +87,9 @@ def open_slide_cabinet(op: Operator) -> Iterator[Command]:
     handle = op.jitter(op.site("slide_site"), contact=True) + np.array([0, 0, op.vary(-0.05, 0.05)])
     start = handle + np.array([-0.055, -0.03, 0.0])
     # The pre-pose stands back, up and right of the push start: its wrist stays clear of the right
-    # hinge door when that is open, and the approach comes in along the handle.
-    yield from op.transit("slide_cabinet:reach", op.jitter(start + np.array([0.04, -0.14, 0.06])),
+    # hinge door when that is open (9 cm right: at 4 a door that had coasted on to ~1.3 rad stood
+    # in the reach), and the approach comes in along the handle.
+    yield from op.transit("slide_cabinet:reach", op.jitter(start + np.array([0.09, -0.14, 0.06])),
                           rotation, TRANSIT_SPEED, GRIPPER_CLOSED)
     yield from op.hesitate("slide_cabinet:reach")
     yield from op.move("slide_cabinet:approach", [start], rotation, APPROACH_SPEED, tolerance=0.008, max_settle=6)
@@ -101,9 +102,13 @@ def open_slide_cabinet(op: Operator) -> Iterator[Command]:
 
 def open_hinge_cabinet(op: Operator) -> Iterator[Command]:
     # Gripper turned 0.4 rad further left than the pull: the far handle is reached with a less
-    # stretched arm, and one finger pad takes part of the pull by its normal force.
+    # stretched arm, and one finger pad takes part of the pull by its normal force. In the pull
+    # it turns on to 0.7: that pad then bears more of the load, so the handle stays between the
+    # pads when the hand strays off the arc (under 0.02 rad of joint noise, 20 of 30 pulls held
+    # against 7 of 30 at 0.4); grasping at 0.7 misses the handle more often.
     yield from pull_door(op, "hinge_cabinet", "right_hinge_cabinet", "hingerightdoor", "hinge_site2",
-                         opening=1.0, target=op.vary(1.2, 1.26), pitch=0.0, yaw_offset=0.4, max_lag=0.02)
+                         opening=1.0, target=op.vary(1.2, 1.26), pitch=0.0, yaw_offset=0.4, max_lag=0.02,
+                         pull_yaw_offset=0.7)
     # Leave downwards and back towards the robot: from under the open door (z > 2.4) and out of
     # its swing the arm is free to move anywhere; straight down leaves the wrist at its edge.
     op.exit_offset = np.array([0.0, -0.15, -0.2])
@@ -111,7 +116,7 @@ def open_hinge_cabinet(op: Operator) -> Iterator[Command]:
 
 def pull_door(op: Operator, task: str, joint: str, door_body: str, handle_site: str,
               opening: float, target: float, pitch: float, yaw_offset: float,
-              max_lag: float) -> Iterator[Command]:
+              max_lag: float, pull_yaw_offset: float | None = None) -> Iterator[Command]:
     """Grasp a vertical door handle and walk it round the hinge to `target` (rad).
 
     The gripper always points against the handle's direction of travel, so the pull is
@@ -125,10 +130,10 @@ def pull_door(op: Operator, task: str, joint: str, door_body: str, handle_site: 
     def handle_at(angle: float) -> np.ndarray:
         return hinge + height + axis_rotation((0, 0, 1), angle - start_angle) @ radius
 
-    def grip_rotation(angle: float) -> np.ndarray:
+    def grip_rotation(angle: float, yaw: float = yaw_offset) -> np.ndarray:
         arm = axis_rotation((0, 0, 1), angle - start_angle) @ radius
         travel = opening * np.cross([0.0, 0.0, 1.0], arm)
-        return gripper_rotation(yaw=yaw_of(-travel) + yaw_offset, pitch=pitch)
+        return gripper_rotation(yaw=yaw_of(-travel) + yaw, pitch=pitch)
 
     rotation = grip_rotation(start_angle)
     handle = op.jitter(op.site(handle_site), contact=True)
@@ -142,7 +147,7 @@ def pull_door(op: Operator, task: str, joint: str, door_body: str, handle_site: 
     def arc_goal() -> tuple[np.ndarray, np.ndarray]:
         # Aim a little ahead of the door's measured angle, along the handle's arc.
         lead = op.joint(joint) + opening * LEAD_ANGLE
-        goal_rotation = grip_rotation(lead)
+        goal_rotation = grip_rotation(lead, yaw_offset if pull_yaw_offset is None else pull_yaw_offset)
         goal = handle_at(lead) - HANDLE_DEPTH * goal_rotation[:, 2]
         # Let the hand ride up and down the vertical handle as the arm deflects: holding a
         # fixed height would load the grip vertically and use up the friction it pulls with.
@@ -153,10 +158,13 @@ def pull_door(op: Operator, task: str, joint: str, door_body: str, handle_site: 
                          lambda: float(np.linalg.norm(radius)) * opening * (target - op.joint(joint)),
                          MANIPULATION_SPEED, compliant=True, max_lag=max_lag)
     yield from op.grip(f"{task}:release", GRIPPER_OPEN, steps=3)
-    # Back straight off the handle first: moving sideways would hook its connector bars.
-    back = op.reference_position - 0.08 * op.reference_rotation[:, 2]
-    yield from op.move(f"{task}:release", [back], op.reference_rotation, APPROACH_SPEED, tolerance=0.03,
-                       max_settle=0)
+    # Back straight off the handle first: moving sideways would hook its connector bars. A hand
+    # turned further for the pull turns back to its grasp yaw on the way, or its exit would
+    # sweep into the neighbouring door.
+    release_rotation = (op.reference_rotation if pull_yaw_offset is None
+                        else grip_rotation(op.joint(joint) + opening * LEAD_ANGLE))
+    back = op.reference_position - 0.08 * release_rotation[:, 2]
+    yield from op.move(f"{task}:release", [back], release_rotation, APPROACH_SPEED, tolerance=0.03, max_settle=0)
     op.exit_offset = np.array([0.0, 0.0, 0.04])
 
 

@@ -19,9 +19,8 @@ END_HOLD_STEPS = 4  # steps recorded after the last sub-task completes
 # Step-to-step correlation of the executed-action noise: an offset lasts ~10 steps (0.8 s), long
 # enough to move the arm off the planned path rather than jitter around it.
 ACTION_NOISE_CORRELATION = 0.9
-# Only free motion towards a handle is perturbed (where a policy's errors start); in contact the
-# offset fades within a few steps, or the operator would fail the grasp and the attempt be lost.
-PERTURBED_PHASES = ("reach",)
+# Outside the perturbed phases (by default free motion towards a handle, where a policy's errors
+# start) the offset fades within a few steps, or the operator would fail a grasp and lose the attempt.
 CONTACT_FADE = 0.5
 PROGRESS_EPSILON = 0.002  # a phase's `remaining` must shrink by this much to count as progress
 
@@ -82,16 +81,17 @@ class _Recorder:
 
 class ActionPerturbation:
     """An AR(1) offset on the arm joints of each executed action, of stationary std `std`, in the
-    perturbed phases (the identity when `std` is 0: noise-free demonstrations draw no numbers)."""
+    `phases` (kinds of phase, e.g. "reach", "pull"); the identity when `std` is 0: noise-free
+    demonstrations draw no numbers."""
 
-    def __init__(self, std: float, rng: np.random.Generator):
-        self.std, self.rng = std, rng
+    def __init__(self, std: float, rng: np.random.Generator, phases: Sequence[str] = ("reach",)):
+        self.std, self.rng, self.phases = std, rng, tuple(phases)
         self.offset = np.zeros(N_ARM_JOINTS)
 
     def __call__(self, action: np.ndarray, phase: str) -> np.ndarray:
         if self.std == 0:
             return action
-        if phase.split(":")[-1] in PERTURBED_PHASES:
+        if phase.split(":")[-1] in self.phases:
             rho = ACTION_NOISE_CORRELATION
             self.offset = rho * self.offset + np.sqrt(1 - rho**2) * self.std * self.rng.standard_normal(N_ARM_JOINTS)
         else:
@@ -117,7 +117,7 @@ def demonstrate(task_order: Sequence[str], seed: int, max_steps: int = MAX_STEPS
     env = KitchenEnv(max_steps=max_steps, init_noise=init_noise)
     observation, _ = env.reset(seed=seed)
     operator = Operator(env, np.random.default_rng(seed), variation)
-    perturb = ActionPerturbation(variation.action_noise, np.random.default_rng([seed, 1]))
+    perturb = ActionPerturbation(variation.action_noise, np.random.default_rng([seed, 1]), variation.action_noise_phases)
     recorder = _Recorder()
     events: list[tuple[int, str, str]] = []
     phases: list[str] = []

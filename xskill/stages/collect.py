@@ -85,7 +85,7 @@ def demonstrate_slot(slot: Slot, profile: Profile) -> tuple[Demonstration | None
     # Prompts are clean: they show the task, the training demonstrations also show recoveries.
     noise = params.action_noise if slot.split == "train" else 0.0
     variation = TeleopVariation(speed_range=(1 - params.speed_variation, 1 + params.speed_variation),
-                                action_noise=noise)
+                                action_noise=noise, action_noise_phases=tuple(params.action_noise_phases))
     attempts = []
     for attempt in range(params.max_attempts_per_episode):
         demo = demonstrate(slot.order, seed=slot.seed + attempt, max_steps=profile.sim.max_steps,

@@ -104,6 +104,12 @@ sat:
   # at the last step (0.060) and the sphere prompt scored 33.8 / 31.2; at 1e-3 (loss 0.034) 50.0 /
   # 46.9, the robot prompt 46.9 against 45.6 (docs/lab/sat-lab.md).
   lr: 1.0e-3
+  # More noise on the joints alone (rad): in closed loop the arm stands where no demonstration had
+  # it, and SAT, reading the arm over the objects, skipped the kettle on the test orders before it
+  # had moved. SAT lab on the e257e38 z, nine validation orders, same / cross x1 / cross x1.5: seed 0
+  # 71.4 / 67.8 / 65.4 against 68.5 / 61.5 / 56.9 without (0.1: 70.0 / 61.7 / 60.6); seed 1 72.8 /
+  # 68.3 / 63.1 against 69.2 / 55.3 / 61.4 (docs/lab/sat-lab.md).
+  joint_noise: 0.3
 policy:
   obs: state
   # The policy lab's recipe (docs/lab/policy-lab.md): an MLP denoiser (4 x 512, below) predicting the

@@ -106,10 +106,10 @@ sat:
   lr: 1.0e-3
   # More noise on the joints alone (rad): in closed loop the arm stands where no demonstration had
   # it, and SAT, reading the arm over the objects, skipped the kettle on the test orders before it
-  # had moved. SAT lab on the e257e38 z, nine validation orders, same / cross x1 / cross x1.5: seed 0
-  # 71.4 / 67.8 / 65.4 against 68.5 / 61.5 / 56.9 without (0.1: 70.0 / 61.7 / 60.6); seed 1 72.8 /
-  # 68.3 / 63.1 against 69.2 / 55.3 / 61.4 (docs/lab/sat-lab.md).
-  joint_noise: 0.3
+  # had moved. SAT lab, nine validation orders, the mean of same / cross x1 / cross x1.5: seed 0
+  # 71.1 at 0.6 against 68.2 at 0.3, 70.1 at 1.0 and 62.3 without; seed 1 76.1 against 68.1, 70.5
+  # and 62.0 (docs/lab/sat-lab.md).
+  joint_noise: 0.6
 policy:
   obs: state
   # The policy lab's recipe (docs/lab/policy-lab.md): an MLP denoiser (4 x 512, below) predicting the

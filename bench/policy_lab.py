@@ -67,11 +67,12 @@ STATE_KEYS = ("qpos", "object_qpos")
 
 
 def demo_key(profile: Profile) -> str:
-    """What the demonstrations depend on: the seed, the simulator and the collect settings, the code
-    that collects them (the scripted operator, the physics), and for a camera policy the frames'
-    size and crop."""
+    """What the demonstrations depend on: the seed, the simulator and the collect settings but the
+    prompts' count (the training slots are drawn before the prompts), the code that collects them
+    (the scripted operator, the physics), and for a camera policy the frames' size and crop."""
     identity = {"seed": profile.seed, "sim": profile.sim.model_dump(mode="json"),
-                "collect": profile.collect.model_dump(mode="json"), "code": code_hash("xskill.stages.collect")}
+                "collect": profile.collect.model_dump(mode="json", exclude={"prompt_episodes"}),
+                "code": code_hash("xskill.stages.collect")}
     if ObservationSpec.of(profile).camera:
         identity["camera"] = profile.augment.model_dump(mode="json", include={"size", "crop"})
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]

@@ -17,8 +17,11 @@ collect:
   # first two validation orders, given the true sub-task, two draws: 0.968 / 0.978 against 0.948 / 0.905
   # uniform, as good as 300 uniform demonstrations (docs/lab/policy-lab.md).
   order_sampler: even_transitions
-  # one prompt demonstration per validation and per test order
-  prompt_episodes: 1
+  # Five prompt demonstrations per validation and per test order, each rolled out 10 times
+  # (eval.rollouts): with one, a seed's score on an order was SAT's reading of one video (on the
+  # db67213 run at seed 0, the paper's order scored 50.0 in all 50 rollouts of its robot prompt),
+  # so the seeds differed by 11 points where their tracked z differed by 1. kitchen-paper has 5 too.
+  prompt_episodes: 5
   # Test orders (evaluate, `xskill report`) and validation orders (the labs, the in-training
   # closed-loop checks): never trained on. The paper's order is the first test order; the others were
   # drawn once, keeping the orders the scripted operator completed on 3 of 3 seeds:
@@ -157,8 +160,9 @@ policy:
   eval_rollouts: 4
 eval:
   max_steps: 480
-  rollouts: 50
-  # The sphere videos are paired re-renders, so the sphere-tracked diagnostic can run. 20 rollouts
-  # per prompt: it only has to tell its score from tracked's, and its rollouts fail to the step
-  # limit (at 50 it was a fifth of evaluate).
-  tracked_cross_rollouts: 20
+  # per prompt: 50 per order over its 5 prompts
+  rollouts: 10
+  # The sphere videos are paired re-renders, so the sphere-tracked diagnostic can run. 4 rollouts
+  # per prompt (20 per order): it only has to tell its score from tracked's, and its rollouts fail
+  # to the step limit (at 50 per order it was a fifth of evaluate).
+  tracked_cross_rollouts: 4

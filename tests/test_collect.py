@@ -20,6 +20,15 @@ def test_test_and_validation_orders_only_in_their_prompt_sets():
     assert len({s.episode_id for s in slots}) == len(slots)
 
 
+def test_training_slots_do_not_depend_on_the_prompt_count():
+    """The training slots are drawn before the prompts, so a profile with more prompts per order
+    demonstrates the same training episodes (the policy lab's demonstration cache relies on it)."""
+    def train_slots(count):
+        return [s for s in plan_slots(load_profile("kitchen", [f"collect.prompt_episodes={count}"])) if s.split == "train"]
+
+    assert train_slots(1) == train_slots(5) and len(train_slots(1)) == 150
+
+
 @pytest.mark.parametrize("sampler", ["random", "even_transitions"])
 def test_training_orders_never_reserved_and_even_transitions_spread_evenly(sampler):
     """The even-transitions sampler demonstrates every (done, next) pair about equally often: over

@@ -63,7 +63,7 @@ def test_policy_condition_is_validated():
         policy("task", z_dim=2)
 
 
-def test_the_diagnostic_gets_its_own_rollout_count_and_no_viewer_frames():
+def test_each_prompt_its_own_seeds_and_the_diagnostic_its_own_count_and_no_viewer_frames():
     from pathlib import Path
 
     from xskill.config import load_profile
@@ -76,9 +76,15 @@ def test_the_diagnostic_gets_its_own_rollout_count_and_no_viewer_frames():
     seeds = {(j.prompt_id, j.condition): [] for j in jobs}
     for job in jobs:
         seeds[job.prompt_id, job.condition] += job.seeds
-    assert seeds["p0", "same"] == list(range(30)) and seeds["p1", "cross_x1.5"] == list(range(30))
-    assert seeds["p0", "tracked_cross"] == seeds["p1", "tracked_cross"] == list(range(7))
+    # each prompt its own seeds, every condition of a prompt the same ones (paired)
+    assert seeds["p0", "same"] == seeds["p0", "cross_x1"] == list(range(30))
+    assert seeds["p1", "cross_x1.5"] == seeds["p1", "tracked"] == list(range(30, 60))
+    assert seeds["p0", "tracked_cross"] == list(range(7)) and seeds["p1", "tracked_cross"] == list(range(30, 37))
     framed = {(j.prompt_id, j.condition) for j in jobs if j.record_frames}
     assert framed == {("p0", c) for c in ("same", "cross_x1", "cross_x1.5", "tracked")}
     off = plan_jobs(load_profile("kitchen", ["eval.tracked_cross_rollouts=0"]), prompts, (Path("a"), Path("b")))
     assert "tracked_cross" not in {j.condition for j in off}
+    # the true sub-task does not read the prompt: two prompts of one order are 2 x 30 distinct rollouts
+    task = plan_jobs(load_profile("kitchen", ["eval.rollouts=30", "policy.condition=task"]), prompts, (Path("a"), Path("b")))
+    task_seeds = [seed for j in task for seed in j.seeds]
+    assert {j.condition for j in task} == {"task"} and sorted(task_seeds) == list(range(60))

@@ -166,13 +166,16 @@ def prompt_skills(ctx: StageContext, split: str = "prompt") -> list[dict]:
 def plan_jobs(profile: Profile, prompts: list[dict], models: tuple[Path, Path]) -> list[RolloutJob]:
     """Per prompt and condition, its seeds in groups of eval.batch; only the first prompt's first
     eval.record_frames rollouts of each condition but the diagnostic are rendered for the viewer.
-    models: the policy's and SAT's checkpoints."""
+    Each prompt has its own seeds (prompt p: eval.seed + p * eval.rollouts onwards), shared by its
+    conditions: a condition the prompt cannot reach (task, none) would otherwise repeat the same
+    rollouts once per prompt. models: the policy's and SAT's checkpoints."""
     jobs = []
     for p, prompt in enumerate(prompts):
         for condition in condition_names(profile):
             diagnostic = condition == "tracked_cross"  # fewer rollouts, no frames: it only has to tell 0 from tracked
             count = profile.eval.tracked_cross_rollouts if diagnostic else profile.eval.rollouts
-            seeds = [profile.eval.seed + r for r in range(count)]
+            first = profile.eval.seed + p * profile.eval.rollouts
+            seeds = [first + r for r in range(count)]
             for start in range(0, len(seeds), profile.eval.batch):
                 jobs.append(RolloutJob(
                     condition=condition, prompt_id=prompt["id"],

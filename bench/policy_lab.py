@@ -1,13 +1,14 @@
 """The policy lab: the fast inner loop for the low-level policy, without a run folder or rendering.
 
-    python bench/policy_lab.py demos --profile kitchen [--set collect.action_noise=0.05]
-    python bench/policy_lab.py train NAME --profile kitchen [--set policy.execution=ensemble ...]
+    python bench/policy_lab.py demos [--profile kitchen-state] [--set collect.action_noise=0.05]
+    python bench/policy_lab.py train NAME [--profile kitchen-state] [--set policy.execution=ensemble ...]
     python bench/policy_lab.py doors NAME --task hinge_cabinet [--set ...]
     python bench/policy_lab.py table
 
 `demos` runs the profile's training slots with physics only (the collect stage's scripted
 operator and retries, no render) and caches them under the lab folder, keyed by the profile's
-sim, collect, seed and the code that collects them. For a camera policy (`--set policy.obs=image+proprio`) it also renders
+sim, collect, seed and the code that collects them. For a camera policy (`--profile kitchen`, or
+`--set policy.obs=image+proprio`) it also renders
 every step once, as the policy reads it (the augment stage's size, centre-cropped), into the
 same cache (keyed by the render settings too); rollouts render only the frames a replanning
 reads. `train` trains the project's task-conditioned policy (policy-train's loop
@@ -323,7 +324,7 @@ def main() -> None:
     door.add_argument("--task", default="hinge_cabinet", help="the sub-task, rolled out alone from the start pose")
     door.add_argument("--rollouts", type=int, default=20)
     for sub in (demos, trainer, door):
-        sub.add_argument("--profile", default="kitchen")
+        sub.add_argument("--profile", default="kitchen-state", help="kitchen-state: physics only; kitchen: the camera")
         sub.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a profile override (repeatable)")
     for sub in (trainer, door):
         sub.add_argument("--threads", type=int, default=1, help="torch threads (one core per configuration)")

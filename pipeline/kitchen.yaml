@@ -1,6 +1,8 @@
-# kitchen: a real run on a CPU. Skill discovery from video (both embodiments),
-# a low-dimensional state policy conditioned on z, smaller networks and fewer iterations than the
-# paper so every stage fits the machine; everything else as the paper.
+# kitchen: a real run on a CPU. Skill discovery from video (both embodiments), SAT and a
+# z-conditioned policy that see what a robot sees (the camera and the 9 joint positions, no simulator
+# object state), smaller networks and fewer iterations than the paper so every stage fits the
+# machine; everything else as the paper. kitchen-state is the same with the simulator's object
+# state in place of the camera: privileged, faster, for research.
 seed: 0
 engine:
   workers: 2
@@ -113,8 +115,20 @@ sat:
   # 71.1 at 0.6 against 68.2 at 0.3, 70.1 at 1.0 and 62.3 without; seed 1 76.1 against 68.1, 70.5
   # and 62.0 (docs/lab/sat-lab.md).
   joint_noise: 0.6
+  # The camera as the policy reads it (the augment stage's 64 px frames, centre-cropped) and the
+  # joints, through an image network of its own (not shared with the policy): the skill encoder's
+  # three-layer CNN, trained from scratch, each training image shifted by up to 4 px.
+  obs: image+proprio
+  image_encoder: conv3
+  image_shift: 4
 policy:
-  obs: state
+  # Camera + joints, no object state: a three-layer CNN (~3 MMAC a 64 px frame; ResNet18 at 112 px
+  # costs ~0.45 GMAC) with random shifts of up to 4 px. Policy lab, nine validation orders, given
+  # the true sub-task, the seed-0 draw: 0.950 pooled (0.889 full sequences) after 50 epochs, against
+  # 0.951 (0.852) for the state policy after 150 (docs/lab/policy-lab.md, "The camera").
+  obs: image+proprio
+  image_encoder: conv3
+  image_shift: 4
   # The policy lab's recipe (docs/lab/policy-lab.md): an MLP denoiser (4 x 512, below) predicting the
   # clean chunk of absolute joint targets at lr 1e-3, ~19k steps of 256 (now 150 epochs, below),
   # executed in chunks of 8. Given the true sub-task it scored 0.84-0.87 on the held-out order in
@@ -131,10 +145,9 @@ policy:
   relative_actions: false
   lr: 1.0e-3
   warmup_steps: 500
-  # Policy lab, six validation orders, two draws, given the true sub-task: 0.886 / 0.873 at 150
-  # epochs (~28 500 steps), 0.870 / 0.857 at 200, 0.821 / 0.783 at 100; the hinge door stalled
-  # mid-swing less (docs/lab/policy-lab.md).
-  epochs: 150
+  # 50 epochs (~9 450 steps, 0.19 s a step with 2 threads on camera + joints); the state policy
+  # needs 150 (kitchen-state).
+  epochs: 50
   batch: 256
   execution: chunks
   action_horizon: 8
@@ -152,11 +165,12 @@ policy:
   # 75.4 at 0.25, 54.8 / 55.0 / 50.6 / 64.8 at 1.0 (docs/lab/sat-lab.md); chosen on the seed-0 draw,
   # the test-order report has both seeds (docs/results/kitchen).
   z_noise: 0.5
-  # Closed-loop checks (4 rollouts, ~6 s each) at a third, two thirds and the end of the ~28 350 steps:
-  # every 2000 steps (14 checks) they were most of the ~100 s a 1252 s policy-train spent outside its
-  # training steps (an estimate: the saves and the loading are in that too). They run the EMA copy
-  # with their own generators, so the trained weights do not depend on how often they run.
-  eval_every: 9500
+  # Closed-loop checks (4 rollouts) at a third, two thirds and the end of the ~9 450 steps: every
+  # 2000 steps of the state policy's 28 350 (14 checks) they were most of the ~100 s a 1252 s
+  # policy-train spent outside its training steps (an estimate: the saves and the loading are in that
+  # too). They run the EMA copy with their own generators, so the trained weights do not depend on
+  # how often they run.
+  eval_every: 3150
   eval_rollouts: 4
 eval:
   max_steps: 480

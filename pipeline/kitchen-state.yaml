@@ -1,0 +1,15 @@
+# kitchen-state: `kitchen` with privileged observations. SAT and the policy read the joints and the
+# simulator's object state (21 joint positions of the doors, knobs, switch and kettle) instead of
+# the camera: no real robot has that channel, but training costs a third and the policy needs no
+# image network, so it is the fast profile for research on everything else.
+extends: kitchen
+sat:
+  obs: state
+policy:
+  obs: state
+  # Policy lab, six validation orders, two draws, given the true sub-task: 0.886 / 0.873 at 150
+  # epochs (~28 500 steps), 0.870 / 0.857 at 200, 0.821 / 0.783 at 100; the hinge door stalled
+  # mid-swing less (docs/lab/policy-lab.md).
+  epochs: 150
+  # closed-loop checks at a third, two thirds and the end of the ~28 350 steps
+  eval_every: 9500

@@ -7,8 +7,7 @@
 
 `demos` runs the profile's training slots with physics only (the collect stage's scripted
 operator and retries, no render) and caches them under the lab folder, keyed by the profile's
-sim, collect, seed and the code that collects them. For a camera policy (`--profile kitchen`, or
-`--set policy.obs=image+proprio`) it also renders
+sim, collect, seed and the code that collects them. For a camera policy (`--profile kitchen`) it also renders
 every step once, as the policy reads it (the augment stage's size, centre-cropped), into the
 same cache (keyed by the render settings too); rollouts render only the frames a replanning
 reads. `train` trains the project's task-conditioned policy (policy-train's loop

@@ -34,6 +34,8 @@ def test_set_goes_through_the_same_validation():
         load_profile("tiny", ["augment.crop=big"])
     with pytest.raises(ProfileError, match="expected key=value"):
         load_profile("tiny", ["augment.crop"])
+    with pytest.raises(ProfileError, match=r"sat\.obs \(image\+proprio\) and policy\.obs \(state\) differ"):
+        load_profile("kitchen", ["policy.obs=state"])
 
 
 def test_extends_and_unknown_profile(tmp_path):

@@ -332,6 +332,9 @@ class Profile(Section):
             raise ValueError(f"augment.crop ({self.augment.crop}) is below 36, the skill encoder's smallest input")
         if self.policy.action_horizon > self.policy.pred_horizon:
             raise ValueError("policy.action_horizon must not exceed policy.pred_horizon")
+        if self.sat.obs != self.policy.obs:
+            raise ValueError(f"sat.obs ({self.sat.obs}) and policy.obs ({self.policy.obs}) differ: in rollouts both "
+                             "read the same observation")
         both = {tuple(o) for o in self.collect.validation_orders} & {tuple(o) for o in self.collect.held_out_orders}
         if both:
             raise ValueError(f"collect.validation_orders and collect.held_out_orders share {sorted(both)}: "

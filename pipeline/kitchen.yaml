@@ -130,7 +130,8 @@ policy:
   image_encoder: conv3
   image_shift: 4
   # The policy lab's recipe (docs/lab/policy-lab.md): an MLP denoiser (4 x 512, below) predicting the
-  # clean chunk of absolute joint targets at lr 1e-3, ~19k steps of 256 (now 150 epochs, below),
+  # clean chunk of absolute joint targets at lr 1e-3, ~19k steps of 256 (150 epochs in
+  # kitchen-state, 50 here),
   # executed in chunks of 8. Given the true sub-task it scored 0.84-0.87 on the held-out order in
   # the lab (50 rollouts, two evaluation seeds; 0.72-0.80 full sequences). Offsets from the
   # observed joints scored 0.44 in chunks and 0.60 ensembled (they carry the observation noise

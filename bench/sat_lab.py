@@ -70,7 +70,7 @@ from xskill.stages.inputs import (  # noqa: E402
     robot_episodes,
     z_at_control_steps,
 )
-from xskill.stages.sat_train import human_lists_at_speeds  # noqa: E402
+from xskill.stages.sat_train import frame_encoder_weights, human_lists_at_speeds  # noqa: E402
 from xskill.train.policy import load_policy, save_policy  # noqa: E402
 from xskill.train.sat import evaluate_sat, load_sat, predict_steps, save_sat, split_episodes, train_sat  # noqa: E402
 from xskill.train.skill_discovery import load_skill_model  # noqa: E402
@@ -152,7 +152,8 @@ def train(args) -> None:
     human_lists = (human_lists_at_speeds(ctx, skill_model, profile.sat.imagined_speeds)[1]
                    if profile.sat.imagined_share > 0 else {})
     sat, curve, heldout = train_sat(episodes, profile.sat, workdir, "cpu", profile.seed, progress, prototypes=prototypes,
-                                    human_lists=human_lists)
+                                    human_lists=human_lists,
+                                    frame_encoder=frame_encoder_weights(skill_model, profile.sat.image_encoder))
     train_s = time.perf_counter() - started
     save_sat(workdir / "sat.pt", sat)
     train_ids, held_ids = split_episodes(len(episodes), profile.sat.holdout_fraction, profile.seed)

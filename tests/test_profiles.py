@@ -36,6 +36,9 @@ def test_set_goes_through_the_same_validation():
         load_profile("tiny", ["augment.crop"])
     with pytest.raises(ProfileError, match=r"sat\.obs \(image\+proprio\) and policy\.obs \(state\) differ"):
         load_profile("kitchen", ["policy.obs=state"])
+    with pytest.raises(ProfileError, match=r"skill\.width \(128\) wide: sat\.image_feature is 64"):
+        load_profile("kitchen", ["sat.image_encoder=skill"])
+    assert load_profile("kitchen", ["sat.image_encoder=skill", "sat.image_feature=128"]).sat.image_encoder == "skill"
 
 
 def test_extends_and_unknown_profile(tmp_path):

@@ -3,6 +3,7 @@ import pytest
 import torch
 
 from xskill.config import SatParams
+from xskill.models.skill_encoder import FrameEncoder
 from xskill.train.sat import split_episodes, train_sat, training_observations, varied_skill_lists
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest
@@ -103,3 +104,24 @@ def test_joint_noise_reaches_the_joints_alone():
     assert noised["object_qpos"].std().item() == pytest.approx(0.01, rel=0.02)
     plain = training_observations(obs, SatParams(obs_noise=0.01), torch.Generator().manual_seed(0))
     assert plain["qpos"].std().item() == pytest.approx(0.01, rel=0.02)
+
+
+def test_sat_reads_the_camera_through_the_skill_encoders_frozen_frame_cnn(tmp_path):
+    """image_encoder 'skill': the given frame CNN's weights come out of training unchanged, the
+    rest of SAT trains, and without the weights training refuses to start."""
+    episodes, _ = two_skill_episodes(4, length=8)
+    rng = np.random.default_rng(0)
+    for episode in episodes:
+        episode["obs"]["image"] = rng.integers(0, 256, (8, 36, 36, 3), dtype=np.uint8)
+    params = sat_params(obs="image+proprio", image_encoder="skill", image_feature=16, epochs=2, batch=8,
+                        holdout_fraction=0.0)
+    torch.manual_seed(1)
+    frame_encoder = FrameEncoder(16, 36).state_dict()
+    sat, curve, _ = train_sat(episodes, params, tmp_path / "run", "cpu", seed=0, frame_encoder=frame_encoder)
+    trained = sat.obs_encoder.image_net.state_dict()
+    assert all(torch.equal(trained[name], weights) for name, weights in frame_encoder.items())
+    untrained, _, _ = train_sat(episodes, params.model_copy(update={"epochs": 1}), tmp_path / "short", "cpu",
+                                seed=0, frame_encoder=frame_encoder)
+    assert not torch.equal(sat.head[1].weight, untrained.head[1].weight)
+    with pytest.raises(ValueError, match="frame CNN"):
+        train_sat(episodes, params, tmp_path / "none", "cpu", seed=0)

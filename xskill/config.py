@@ -194,6 +194,12 @@ class SkillParams(Section):
 ImageEncoder = Annotated[Literal["resnet18", "conv3"], Field(
     description="image network (image+proprio): ResNet18 (the paper's) or the skill encoder's three-layer CNN (~3 MMAC "
     "a 64 px frame against ~0.45 GMAC for ResNet18 at 112 px: a CPU can train it)")]
+# SAT may also read the camera through the skill encoder's own frame CNN, trained by skill-embed on
+# both embodiments' frames and frozen: no image network to train.
+SatImageEncoder = Annotated[Literal["resnet18", "conv3", "skill"], Field(
+    description="image network (image+proprio): ResNet18 (the paper's), the skill encoder's three-layer CNN trained "
+    "from scratch (conv3), or that CNN with skill-embed's trained weights, frozen (skill; image_feature must be "
+    "skill.width)")]
 ImageShift = Annotated[int, Field(
     ge=0, description="pixels of random shift on training images (padded by replicating the edge, cropped back at a "
     "random offset: diffusion_policy's crop recipe); 0: none")]
@@ -204,7 +210,7 @@ class SatParams(Section):
 
     obs: Literal["state", "image+proprio"] = Field("state", description="what the state encoder sees")
     image_feature: int = Field(64, ge=1, description="state feature width (the image network's output for images)")
-    image_encoder: ImageEncoder = "resnet18"
+    image_encoder: SatImageEncoder = "resnet18"
     image_shift: ImageShift = 0
     tokens: int = Field(100, ge=1, description="N_SAT skill tokens per demonstration")
     layout: Literal["joint", "cross"] = Field(
@@ -335,6 +341,9 @@ class Profile(Section):
         if self.sat.obs != self.policy.obs:
             raise ValueError(f"sat.obs ({self.sat.obs}) and policy.obs ({self.policy.obs}) differ: in rollouts both "
                              "read the same observation")
+        if self.sat.image_encoder == "skill" and self.sat.image_feature != self.skill.width:
+            raise ValueError(f"sat.image_encoder 'skill' reads skill-embed's frame CNN, whose features are skill.width "
+                             f"({self.skill.width}) wide: sat.image_feature is {self.sat.image_feature}")
         both = {tuple(o) for o in self.collect.validation_orders} & {tuple(o) for o in self.collect.held_out_orders}
         if both:
             raise ValueError(f"collect.validation_orders and collect.held_out_orders share {sorted(both)}: "

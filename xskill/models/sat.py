@@ -13,6 +13,10 @@ Two layouts (`sat.layout`):
   is encoded once per rollout, and once per batch for all its states in training.
 
 The token width is the skill size D (the authors' code uses one width, 256, for both).
+
+With `image_encoder` 'skill' the camera goes through the skill encoder's frame CNN with the weights
+skill-embed trained (`load_frame_encoder`), frozen: features learnt on both embodiments' frames,
+and no image network to train.
 """
 
 from __future__ import annotations
@@ -101,8 +105,11 @@ class SkillAlignmentTransformer(nn.Module):
         self.params = params
         self.feature_dim = feature_dim
         width = z_dim
-        self.obs_encoder = make_obs_encoder(obs_kind, self.obs_shapes, feature_dim, params.image_encoder,
-                                            params.image_shift)
+        frozen_frames = obs_kind == "image+proprio" and params.image_encoder == "skill"
+        self.obs_encoder = make_obs_encoder(obs_kind, self.obs_shapes, feature_dim,
+                                            "conv3" if frozen_frames else params.image_encoder, params.image_shift)
+        if frozen_frames:
+            self.obs_encoder.image_net.requires_grad_(False)
         self.state_projection = nn.Linear(self.obs_encoder.out_dim, width)
         self.skill_projection = nn.Linear(z_dim, width)
         layer = nn.TransformerEncoderLayer(
@@ -134,6 +141,14 @@ class SkillAlignmentTransformer(nn.Module):
         shapes = {k: tuple(v) for k, v in config["obs_shapes"].items()}
         params = SatParams(**config["params"])
         return cls(config["obs_kind"], shapes, config["z_dim"], params, config["feature_dim"])
+
+    def load_frame_encoder(self, state: Mapping[str, torch.Tensor]) -> None:
+        """The weights of a trained skill encoder's frame CNN (`SkillEncoder.frame_encoder`), for
+        image_encoder 'skill'; they stay frozen."""
+        if self.obs_kind != "image+proprio" or self.params.image_encoder != "skill":
+            raise ValueError("load_frame_encoder: only a SAT on 'image+proprio' with image_encoder 'skill' reads "
+                             "the skill encoder's frame CNN")
+        self.obs_encoder.image_net.load_state_dict(state)
 
     def encode_demos(self, skill_tokens: torch.Tensor) -> torch.Tensor:
         """(U, tokens, D) skill tokens of U demonstrations -> (U, tokens, W), what `read` attends to.

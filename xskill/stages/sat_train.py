@@ -42,13 +42,18 @@ def run(ctx: StageContext) -> dict:
         sat, curves, metrics = train_data_parallel(
             profile.engine.processes, pick_device(profile.engine.device), train_sat, episodes, profile.sat, ctx.work,
             seed=profile.seed, progress=training_progress(bar, "sat-train"), prototypes=prototypes,
-            human_lists=human_lists)
+            human_lists=human_lists, frame_encoder=frame_encoder_weights(skill_model, profile.sat.image_encoder))
     save_sat(ctx.out / "sat.pt", sat)
     write_trained_on(ctx.out / "trained_on.json", trained_on)
     curves.write(ctx.out / "curves.parquet")
     (ctx.out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     shutil.rmtree(ctx.work, ignore_errors=True)
     return {k: round(v, 4) if isinstance(v, float) else v for k, v in metrics.items()}
+
+
+def frame_encoder_weights(skill_model: SkillModel, image_encoder: str) -> dict[str, torch.Tensor] | None:
+    """The trained skill encoder's frame CNN, which SAT reads the camera through with image_encoder 'skill'."""
+    return skill_model.encoder.frame_encoder.state_dict() if image_encoder == "skill" else None
 
 
 def human_lists_at_speeds(ctx: StageContext, skill_model: SkillModel,

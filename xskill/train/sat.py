@@ -60,12 +60,14 @@ def train_sat(
     *,
     prototypes: np.ndarray | None = None,
     human_lists: Mapping[float, Sequence[np.ndarray]] | None = None,
+    frame_encoder: Mapping[str, torch.Tensor] | None = None,
 ) -> tuple[SkillAlignmentTransformer, CurveLog, dict[str, float]]:
     """episodes: {"obs", "z"} per robot episode (actions unused), in index order. prototypes
     (K, D), optional: adds the held-out share of predictions whose nearest prototype is the
     target's. human_lists: at each of params.imagined_speeds, the human training videos' z lists in
     index order as that speed shows them, which imagined lists are retold from (needed when
-    params.imagined_share > 0)."""
+    params.imagined_share > 0). frame_encoder: the trained skill encoder's frame CNN weights, which
+    image_encoder 'skill' reads the camera through (frozen)."""
     device = torch.device(device)
     checkpoint_path = Path(workdir) / CHECKPOINT_NAME
     torch.manual_seed(seed)  # weight initialisation
@@ -85,8 +87,12 @@ def train_sat(
             retold.append([retold_all[i] for i in train_ids])
     sat = SkillAlignmentTransformer(params.obs, train_set.obs_shapes, train_set.z_dim, params, params.image_feature)
     sat.obs_encoder.fit_normalizers(train_set.obs, params.obs_range_floor)
+    if params.obs == "image+proprio" and params.image_encoder == "skill":
+        if frame_encoder is None:
+            raise ValueError("sat.image_encoder 'skill' needs the trained skill encoder's frame CNN (frame_encoder)")
+        sat.load_frame_encoder(frame_encoder)
     sat.to(device).train()
-    optimizer = torch.optim.Adam(sat.parameters(), lr=params.lr)
+    optimizer = torch.optim.Adam([p for p in sat.parameters() if p.requires_grad], lr=params.lr)
 
     def epoch_batches(rng: np.random.Generator) -> list[np.ndarray]:
         if params.demos_per_batch:

@@ -117,7 +117,9 @@ sat:
   joint_noise: 0.6
   # The camera as the policy reads it (the augment stage's 64 px frames, centre-cropped) and the
   # joints, through an image network of its own (not shared with the policy): the skill encoder's
-  # three-layer CNN, trained from scratch, each training image shifted by up to 4 px.
+  # three-layer CNN, trained from scratch, each training image shifted by up to 4 px. The same CNN
+  # with skill-embed's weights, frozen (`image_encoder: skill`), lost on the nine validation orders:
+  # same / cross x1 / cross x1.5 32.8 / 22.5 / 20.0 against 53.6 / 54.4 / 48.9 (docs/lab/sat-lab.md).
   obs: image+proprio
   image_encoder: conv3
   image_shift: 4

@@ -105,10 +105,10 @@ class SkillAlignmentTransformer(nn.Module):
         self.params = params
         self.feature_dim = feature_dim
         width = z_dim
-        frozen_frames = obs_kind == "image+proprio" and params.image_encoder == "skill"
+        self.frozen_frames = obs_kind == "image+proprio" and params.image_encoder == "skill"
         self.obs_encoder = make_obs_encoder(obs_kind, self.obs_shapes, feature_dim,
-                                            "conv3" if frozen_frames else params.image_encoder, params.image_shift)
-        if frozen_frames:
+                                            "conv3" if self.frozen_frames else params.image_encoder, params.image_shift)
+        if self.frozen_frames:
             self.obs_encoder.image_net.requires_grad_(False)
         self.state_projection = nn.Linear(self.obs_encoder.out_dim, width)
         self.skill_projection = nn.Linear(z_dim, width)
@@ -145,7 +145,7 @@ class SkillAlignmentTransformer(nn.Module):
     def load_frame_encoder(self, state: Mapping[str, torch.Tensor]) -> None:
         """The weights of a trained skill encoder's frame CNN (`SkillEncoder.frame_encoder`), for
         image_encoder 'skill'; they stay frozen."""
-        if self.obs_kind != "image+proprio" or self.params.image_encoder != "skill":
+        if not self.frozen_frames:
             raise ValueError("load_frame_encoder: only a SAT on 'image+proprio' with image_encoder 'skill' reads "
                              "the skill encoder's frame CNN")
         self.obs_encoder.image_net.load_state_dict(state)

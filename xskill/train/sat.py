@@ -87,7 +87,7 @@ def train_sat(
             retold.append([retold_all[i] for i in train_ids])
     sat = SkillAlignmentTransformer(params.obs, train_set.obs_shapes, train_set.z_dim, params, params.image_feature)
     sat.obs_encoder.fit_normalizers(train_set.obs, params.obs_range_floor)
-    if params.obs == "image+proprio" and params.image_encoder == "skill":
+    if sat.frozen_frames:
         if frame_encoder is None:
             raise ValueError("sat.image_encoder 'skill' needs the trained skill encoder's frame CNN (frame_encoder)")
         sat.load_frame_encoder(frame_encoder)

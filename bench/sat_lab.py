@@ -70,7 +70,7 @@ from xskill.stages.inputs import (  # noqa: E402
     robot_episodes,
     z_at_control_steps,
 )
-from xskill.stages.sat_train import frame_encoder_weights, human_lists_at_speeds  # noqa: E402
+from xskill.stages.sat_train import sat_inputs  # noqa: E402
 from xskill.train.policy import load_policy, save_policy  # noqa: E402
 from xskill.train.sat import evaluate_sat, load_sat, predict_steps, save_sat, split_episodes, train_sat  # noqa: E402
 from xskill.train.skill_discovery import load_skill_model  # noqa: E402
@@ -140,7 +140,6 @@ def train(args) -> None:
     ctx = StageContext("sat-lab", profile, args.run, args.lab / "tmp", args.lab / "work", executor=None, console=None)
     records, episodes = robot_episodes(ctx, profile.sat.obs)
     skill_model = load_skill_model(args.run / "skill-embed" / "model.pt", torch.device("cpu"))
-    prototypes = skill_model.prototypes.weight.detach().numpy()
     workdir = args.lab / "train" / args.name
     workdir.mkdir(parents=True, exist_ok=True)
 
@@ -149,11 +148,9 @@ def train(args) -> None:
             print(f"{args.name}: step {step}/{total} loss {row['loss']:.4f}", flush=True)
 
     started = time.perf_counter()
-    human_lists = (human_lists_at_speeds(ctx, skill_model, profile.sat.imagined_speeds)[1]
-                   if profile.sat.imagined_share > 0 else {})
-    sat, curve, heldout = train_sat(episodes, profile.sat, workdir, "cpu", profile.seed, progress, prototypes=prototypes,
-                                    human_lists=human_lists,
-                                    frame_encoder=frame_encoder_weights(skill_model, profile.sat.image_encoder))
+    _, inputs = sat_inputs(ctx, skill_model)
+    sat, curve, heldout = train_sat(episodes, profile.sat, workdir, "cpu", profile.seed, progress, **inputs)
+    prototypes = inputs["prototypes"]
     train_s = time.perf_counter() - started
     save_sat(workdir / "sat.pt", sat)
     train_ids, held_ids = split_episodes(len(episodes), profile.sat.holdout_fraction, profile.seed)

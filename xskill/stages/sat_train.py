@@ -30,19 +30,13 @@ def run(ctx: StageContext) -> dict:
     records, episodes = robot_episodes(ctx, profile.sat.obs)
     if len(episodes) < 2:
         raise StageFailed("sat-train: needs at least two robot training episodes (one is held out)")
-    trained_on = {"robot": records}
     skill_model = load_skill_model(ctx.upstream("skill-embed") / "model.pt", torch.device("cpu"))
-    human_lists = {}
-    if profile.sat.imagined_share > 0:
-        trained_on["human"], human_lists = human_lists_at_speeds(ctx, skill_model, profile.sat.imagined_speeds)
-        if len(trained_on["human"]) < 2:
-            raise StageFailed("sat-train: sat.imagined_share needs at least two human training videos")
-    prototypes = skill_model.prototypes.weight.detach().numpy()
+    human_records, inputs = sat_inputs(ctx, skill_model)
+    trained_on = {"robot": records} | ({"human": human_records} if human_records else {})
     with progress_bar() as bar:
         sat, curves, metrics = train_data_parallel(
             profile.engine.processes, pick_device(profile.engine.device), train_sat, episodes, profile.sat, ctx.work,
-            seed=profile.seed, progress=training_progress(bar, "sat-train"), prototypes=prototypes,
-            human_lists=human_lists, frame_encoder=frame_encoder_weights(skill_model, profile.sat.image_encoder))
+            seed=profile.seed, progress=training_progress(bar, "sat-train"), **inputs)
     save_sat(ctx.out / "sat.pt", sat)
     write_trained_on(ctx.out / "trained_on.json", trained_on)
     curves.write(ctx.out / "curves.parquet")
@@ -51,9 +45,19 @@ def run(ctx: StageContext) -> dict:
     return {k: round(v, 4) if isinstance(v, float) else v for k, v in metrics.items()}
 
 
-def frame_encoder_weights(skill_model: SkillModel, image_encoder: str) -> dict[str, torch.Tensor] | None:
-    """The trained skill encoder's frame CNN, which SAT reads the camera through with image_encoder 'skill'."""
-    return skill_model.encoder.frame_encoder.state_dict() if image_encoder == "skill" else None
+def sat_inputs(ctx: StageContext, skill_model: SkillModel) -> tuple[list[EpisodeRecord], dict]:
+    """What SAT trains on besides the robot episodes: the human training videos whose lists it
+    retells (none without `sat.imagined_share`), and train_sat's keyword arguments: the skill
+    prototypes, those lists, and with image_encoder 'skill' the skill encoder's trained frame CNN."""
+    params = ctx.profile.sat
+    records, human_lists = [], {}
+    if params.imagined_share > 0:
+        records, human_lists = human_lists_at_speeds(ctx, skill_model, params.imagined_speeds)
+        if len(records) < 2:
+            raise StageFailed(f"{ctx.name}: sat.imagined_share needs at least two human training videos")
+    frame_encoder = skill_model.encoder.frame_encoder.state_dict() if params.image_encoder == "skill" else None
+    return records, {"prototypes": skill_model.prototypes.weight.detach().numpy(), "human_lists": human_lists,
+                     "frame_encoder": frame_encoder}
 
 
 def human_lists_at_speeds(ctx: StageContext, skill_model: SkillModel,

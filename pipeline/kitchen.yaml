@@ -166,7 +166,8 @@ policy:
   # a74bc34 seed-0 z and SAT, validation orders, 20 rollouts, same / cross x1 / cross x1.5 / tracked:
   # 61.3 / 61.9 / 60.6 / 75.8 at 0.5 against 53.5 / 55.8 / 54.6 / 83.5 without, 58.5 / 58.3 / 56.9 /
   # 75.4 at 0.25, 54.8 / 55.0 / 50.6 / 64.8 at 1.0 (docs/lab/sat-lab.md); chosen on the seed-0 draw,
-  # the test-order report has both seeds (docs/results/kitchen).
+  # the test-order report has both seeds (docs/results/kitchen). On the camera run's z and SAT, 0.25
+  # gave 45.6 / 42.8 / 41.9 / 56.7 against 53.6 / 54.4 / 48.9 / 55.6 at 0.5 (nine orders, 2 rollouts).
   z_noise: 0.5
   # Closed-loop checks (4 rollouts) at a third, two thirds and the end of the ~9 450 steps: every
   # 2000 steps of the state policy's 28 350 (14 checks) they were most of the ~100 s a 1252 s

@@ -22,8 +22,9 @@
   test orders: SAT fed the faster sphere list pointed past a short first sub-task). A diagnostic:
   it reads the sub-task labels;
 - closed loop on the validation orders: the run's policy prompted by each validation prompt,
-  same / cross at each speed / tracked, as evaluate does on the test orders. The lab never reads
-  the test orders.
+  same / cross at each speed / tracked, as evaluate does on the test orders, and for a camera
+  policy tracked_state (the tracker on the joints and the objects' state, a diagnostic). The lab
+  never reads the test orders.
 
 `policy` trains the other reader of the skill channel instead: the run's z-conditioned policy, as
 policy-train does (the run's robot training episodes and their z, the profile's `policy` section
@@ -115,11 +116,15 @@ def where_sat_points(sat, held: SkillAlignmentSamples, records: list, seed: int)
             "ahead_first": round(ahead_first / max(first_steps, 1), 4)}
 
 
-def closed_loop(ctx: StageContext, policy_path: Path, sat_path: Path, rollouts: int) -> dict:
-    """Per condition: the validation orders' pooled score with its interval and per order."""
+def closed_loop(ctx: StageContext, policy_path: Path, sat_path: Path, rollouts: int,
+                conditions: list[str] | None = None) -> dict:
+    """Per condition (all of them, or those named): the validation orders' pooled score with its
+    interval and per order."""
+    # a camera policy also gets the tracker on the simulator state, as many rollouts as tracked
     profile = ctx.profile.model_copy(update={"eval": ctx.profile.eval.model_copy(
-        update={"rollouts": rollouts, "record_frames": 0})})
-    jobs = plan_jobs(profile, prompt_skills(ctx, split="validation"), (policy_path, sat_path))
+        update={"rollouts": rollouts, "record_frames": 0, "tracked_state_rollouts": rollouts})})
+    jobs = [job for job in plan_jobs(profile, prompt_skills(ctx, split="validation"), (policy_path, sat_path))
+            if not conditions or job.condition in conditions]
     rows = [result["row"] for job in jobs for result in run_rollouts(job)]
     out = {}
     for condition in dict.fromkeys(r["condition"] for r in rows):
@@ -243,7 +248,8 @@ def baseline_rollouts(args) -> None:
             policy_path.unlink()
             raise SystemExit(f"sat_lab rollouts: {policy_path}: {error}") from None
     started = time.perf_counter()
-    validation = closed_loop(ctx, policy_path, args.sat or args.run / "sat-train" / "sat.pt", args.rollouts)
+    validation = closed_loop(ctx, policy_path, args.sat or args.run / "sat-train" / "sat.pt", args.rollouts,
+                             args.conditions)
     append_row(args.lab, {"name": args.name, "run": args.run.name, "set": args.set, "reader": "run",
                           "policy": str(args.policy or "the run's"), "validation": validation, "rollouts": args.rollouts,
                           "rollout_s": round(time.perf_counter() - started), "threads": torch.get_num_threads()})
@@ -317,6 +323,8 @@ def main() -> None:
                           help="how the trained policy acts, e.g. policy.inference_steps=16 (repeatable)")
     rollouts.add_argument("--rollouts", type=int, default=20, help="rollouts per validation prompt and condition")
     rollouts.add_argument("--threads", type=int, default=1, help="torch threads")
+    rollouts.add_argument("--conditions", nargs="+", metavar="CONDITION",
+                          help="roll out only these conditions (e.g. tracked tracked_state); default: all")
     commands.add_parser("table", help="print results.jsonl as a markdown table")
     args = parser.parse_args()
     args.lab.mkdir(parents=True, exist_ok=True)

@@ -58,6 +58,25 @@ def test_tracked_prompt_follows_the_rollout_forward_only():
     assert at(0.0) == 5.0  # never backwards
 
 
+def test_tracker_on_the_sim_state_reads_the_objects_from_the_env_not_the_policy():
+    from xskill.eval.rollout import skill_conditions
+
+    z_policy = policy("z", z_dim=1)  # reads the joints alone, like a camera policy's low-dim keys
+    z_policy.obs_encoder.fit_normalizers({"qpos": np.array([[0.0, 0.0], [1.0, 1.0]])}, 0.2)
+    # the arm stands still while a door opens: the joints cannot tell the prompt's phase, the door can
+    prompt = {"qpos": np.zeros((11, 2), np.float32), "object_qpos": np.linspace(0, 1, 11, dtype=np.float32)[:, None]}
+    z = np.arange(11, dtype=np.float32)[:, None]
+    joints = TrackedPromptSkill(z_policy, prompt, z, window=20)
+    state = TrackedPromptSkill(z_policy, prompt, z, window=20, on_sim_state=True)
+    assert state.env_keys == ("object_qpos",) and joints.env_keys == ()
+    for skill in (joints, state):
+        skill.start(np.random.default_rng(0))
+    view = {"qpos": torch.zeros(2, 2)}  # the policy's view has no object state
+    env_obs = [{"qpos": np.zeros(2), "object_qpos": np.array([0.7])}] * 2
+    out = skill_conditions([joints, state], view, [[], []], env_obs)
+    assert out[:, 0].tolist() == [0.0, 7.0]
+
+
 def test_policy_condition_is_validated():
     with pytest.raises(ValueError, match="one condition entry per task"):
         policy("task", z_dim=2)
@@ -84,6 +103,14 @@ def test_each_prompt_its_own_seeds_and_the_diagnostic_its_own_count_and_no_viewe
     assert framed == {("p0", c) for c in ("same", "cross_x1", "cross_x1.5", "tracked")}
     off = plan_jobs(load_profile("kitchen", ["eval.tracked_cross_rollouts=0"]), prompts, (Path("a"), Path("b")))
     assert "tracked_cross" not in {j.condition for j in off}
+    # the tracker on the simulator state: a camera policy's diagnostic, its own count, the tracked prompt
+    prompts_z = [p | {"tracked_state": np.zeros((3, 1)), "tracked_state_obs": {"qpos": np.zeros((3, 9))}} for p in prompts]
+    on = plan_jobs(load_profile("kitchen", ["eval.tracked_state_rollouts=3"]), prompts_z, (Path("a"), Path("b")))
+    state_jobs = [j for j in on if j.condition == "tracked_state"]
+    assert [j.seeds for j in state_jobs] == [(0, 1, 2), (10, 11, 12)] and not any(j.record_frames for j in state_jobs)
+    assert all(j.prompt_obs is not None for j in state_jobs)
+    state_profile = load_profile("kitchen-state", ["eval.tracked_state_rollouts=3"])
+    assert "tracked_state" not in {j.condition for j in plan_jobs(state_profile, prompts, (Path("a"), Path("b")))}
     # the true sub-task does not read the prompt: two prompts of one order are 2 x 30 distinct rollouts
     task = plan_jobs(load_profile("kitchen", ["eval.rollouts=30", "policy.condition=task"]), prompts, (Path("a"), Path("b")))
     task_seeds = [seed for j in task for seed in j.seeds]

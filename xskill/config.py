@@ -315,6 +315,11 @@ class EvalParams(Section):
         0, ge=0, description="rollouts per prompt of tracked_cross (0: not run), a diagnostic that needs paired videos: "
         "the human prompt's own z at the frame the robot tracker picks (splits 'the human z sit elsewhere' from 'SAT "
         "misreads them'); no viewer frames")
+    tracked_state_rollouts: int = Field(
+        0, ge=0, description="rollouts per prompt of tracked_state (0: not run; camera policies only), a diagnostic "
+        "that reads the simulator state: the tracker matches the robot prompt on the joints and the objects' state "
+        "instead of the joints alone (splits 'the joints do not tell the prompt's phase' from 'the policy does not "
+        "follow z'); no viewer frames")
 
 
 class Profile(Section):

@@ -30,7 +30,7 @@ SKILL_METRICS = ("nmi", "distribution_similarity", "retrieval/human_to_robot", "
                  "retrieval_other_episodes/human_to_robot", "retrieval_other_episodes/robot_to_human",
                  "retrieval_chance/human_to_robot", "twin_rank/human_to_robot", "twin_top1/human_to_robot",
                  "shared_prototypes")
-CONDITION_ROWS = ("same", "cross_x1", "cross_x1.5", "tracked", "tracked_cross", "task", "none")
+CONDITION_ROWS = ("same", "cross_x1", "cross_x1.5", "tracked", "tracked_cross", "tracked_state", "task", "none")
 # Conditions in the order the skill channel loses information, each differing from the one before
 # by one part of XSkill: that part is where a drop between them is lost.
 LOSS_CHAIN = (
@@ -44,6 +44,9 @@ LOSS_CHAIN = (
      "frame the robot tracker picks (diagnostic: paired videos)"),
     ("tracked_cross", "cross_x1", "SAT across embodiments: z read by SAT from the human prompt's list in place of its "
      "tracked z"),
+    # a camera policy's tracker sees the joints alone; the diagnostic's also sees the objects' state
+    ("tracked_state", "tracked", "the tracker on the joints alone in place of the joints and the objects' state "
+     "(diagnostic: simulator state)"),
 )
 
 

@@ -38,6 +38,8 @@ CONTROL_LABELS = {
     "tracked": "tracked z: the robot prompt's own z at its frame nearest the current state",
     "tracked_cross": "tracked human z (diagnostic, paired videos): the human prompt's own z at the frame the robot "
                      "tracker picks",
+    "tracked_state": "tracked z on the simulator state (diagnostic, camera policies): the robot prompt's own z at "
+                     "its frame nearest the current joints and objects' state",
     "task": "task: the first prompted sub-task not yet done, one-hot (upper bound of a skill channel)",
     "none": "none: no skill conditioning",
 }
@@ -61,7 +63,7 @@ def results_table(summary: dict, profile: Profile) -> str:
     ]
     if profile.policy.condition == "z":
         columns, heads = table_1_columns(profile.eval.speeds)
-        controls = [c for c in ("tracked", "tracked_cross") if c in summary]
+        controls = [c for c in ("tracked", "tracked_cross", "tracked_state") if c in summary]
         paper = PAPER_TABLE_1.get(k, PAPER_TABLE_1[128])
         lines += [
             "| method | " + " | ".join(heads) + " |",

@@ -25,6 +25,7 @@ from xskill.config import Profile
 from xskill.data.frames import center_crop, fit_frames
 from xskill.eval.metrics import in_order_completed, summarise_rollouts
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
+from xskill.models.normalizer import MinMaxNormalizer
 from xskill.models.sat import SkillAlignmentTransformer, sample_skill_tokens
 from xskill.sim.kitchen import KitchenEnv, task_distance
 
@@ -33,6 +34,7 @@ class SatSkill:
     """XSkill: SAT predicts the skill to execute from the prompt's skill list and the current state."""
 
     records_z = True
+    env_keys: tuple[str, ...] = ()
 
     def __init__(self, sat: SkillAlignmentTransformer, prompt_z: np.ndarray):
         self.sat = sat.eval()
@@ -55,6 +57,7 @@ class TaskSkill:
     """The ground-truth skill channel: the first prompted sub-task the robot has not completed yet."""
 
     records_z = False
+    env_keys: tuple[str, ...] = ()
 
     def __init__(self, policy: SkillConditionedDiffusionPolicy, prompted: Sequence[str]):
         self.policy = policy
@@ -76,10 +79,18 @@ class TrackedPromptSkill:
     records_z = True
 
     def __init__(self, policy: SkillConditionedDiffusionPolicy, prompt_obs: dict[str, np.ndarray],
-                 prompt_z: np.ndarray, window: int = 40):
-        """prompt_obs: the prompt's low-dim observations (T, dim) per key; prompt_z (T, D) on the same clock."""
-        self.keys = policy.obs_encoder.lowdim_keys
-        self.normalizers = policy.obs_encoder.normalizers
+                 prompt_z: np.ndarray, window: int = 40, on_sim_state: bool = False):
+        """prompt_obs: the prompt's low-dim observations (T, dim) per key; prompt_z (T, D) on the same clock.
+        It matches on the policy's low-dim keys, or with `on_sim_state` on every key of prompt_obs
+        (the joints and the simulator's object state: a diagnostic for a camera policy, whose own
+        low-dim keys are the joints alone); a key the policy does not read is normalised by its
+        range over the prompt (at least the policy's obs_range_floor)."""
+        self.keys = sorted(prompt_obs) if on_sim_state else policy.obs_encoder.lowdim_keys
+        own = policy.obs_encoder.normalizers
+        self.normalizers = {k: own[k] if k in own else
+                            MinMaxNormalizer(prompt_obs[k].shape[-1]).fit(prompt_obs[k], policy.params.obs_range_floor)
+                            for k in self.keys}
+        self.env_keys = tuple(k for k in self.keys if k not in own)  # read from the env, not the policy's view
         self.states = self._state({k: torch.from_numpy(prompt_obs[k]).float() for k in self.keys})
         self.prompt_z = torch.from_numpy(np.asarray(prompt_z, np.float32))
         self.window = window
@@ -101,6 +112,7 @@ class NoSkill:
     """An unconditioned policy: an empty condition."""
 
     records_z = False
+    env_keys: tuple[str, ...] = ()
 
     def start(self, rng: np.random.Generator) -> None:
         pass
@@ -114,13 +126,20 @@ SkillSource = SatSkill | TaskSkill | TrackedPromptSkill | NoSkill
 
 @torch.no_grad()
 def skill_conditions(skills: Sequence[SkillSource], obs: dict[str, torch.Tensor],
-                     completed: Sequence[Sequence[str]]) -> torch.Tensor:
-    """The condition of each rollout at this step (B, D) from its skill source; obs (B, ...) per key.
-    Rollouts whose SAT is one model read it in one batched call (each its own encoded prompt)."""
+                     completed: Sequence[Sequence[str]], env_obs: Sequence[dict] | None = None) -> torch.Tensor:
+    """The condition of each rollout at this step (B, D) from its skill source; obs (B, ...) per key,
+    the policy's view. Rollouts whose SAT is one model read it in one batched call (each its own
+    encoded prompt). A source with `env_keys` (the diagnostic tracker on the simulator state) also
+    reads those keys of its rollout's env observation (env_obs, one dict per rollout)."""
     if all(isinstance(s, SatSkill) and s.sat is skills[0].sat for s in skills):
         return skills[0].sat.read(obs, torch.cat([s.demo for s in skills]))
-    return torch.cat([skill({k: v[b : b + 1] for k, v in obs.items()}, done)
-                      for b, (skill, done) in enumerate(zip(skills, completed, strict=True))])
+    conditions = []
+    for b, (skill, done) in enumerate(zip(skills, completed, strict=True)):
+        view = {k: v[b : b + 1] for k, v in obs.items()}
+        for key in skill.env_keys:
+            view[key] = torch.from_numpy(np.asarray(env_obs[b][key], np.float32))[None]
+        conditions.append(skill(view, done))
+    return torch.cat(conditions)
 
 
 @dataclass
@@ -259,7 +278,7 @@ def rollouts(
         stacked = [_stack(histories[i]) for i in live]
         batch = {k: torch.cat([st[k] for st in stacked]) for k in stacked[0]}
         z = skill_conditions([skills[i] for i in live], {k: v[:, -1] for k, v in batch.items()},
-                             [completed[i] for i in live])
+                             [completed[i] for i in live], [obs[i] for i in live])
         noise = [generators[i] for i in live]
         if ensembles[0] is None:
             chunks = policy.predict_action(batch, z, generator=noise).numpy()
@@ -323,16 +342,18 @@ def prompt_skill(
     prompt_z: np.ndarray | None = None,
     prompt_obs: dict | None = None,
     sat: SkillAlignmentTransformer | None = None,
+    on_sim_state: bool = False,
 ) -> SkillSource:
     """The skill source for a rollout of a prompt: by the policy's condition the first prompted
     sub-task not yet done (task) or nothing (none); for a z policy the prompt's z, tracked along the
-    prompt's own observations when they are given, else read by SAT."""
+    prompt's own observations when they are given (`on_sim_state`: on all of them, see
+    TrackedPromptSkill), else read by SAT."""
     if policy.params.condition == "task":
         return TaskSkill(policy, prompted)
     if policy.params.condition == "none":
         return NoSkill()
     if prompt_obs is not None:
-        return TrackedPromptSkill(policy, prompt_obs, prompt_z)
+        return TrackedPromptSkill(policy, prompt_obs, prompt_z, on_sim_state=on_sim_state)
     return SatSkill(sat, prompt_z)
 
 

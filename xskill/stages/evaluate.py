@@ -12,6 +12,9 @@ conditions follow the policy's `policy.condition`:
               nearest the current state (moving forward only, so in step with the rollout).
               tracked_cross (a diagnostic that needs paired videos, eval.tracked_cross_rollouts
               rollouts per prompt): the human prompt's own z at the frame the robot tracker picks.
+              tracked_state (a diagnostic for a camera policy that reads the simulator state,
+              eval.tracked_state_rollouts rollouts per prompt): tracked, but matching the
+              prompt on the joints and the objects' state, where tracked has the joints alone.
 - task        task: the policy is given the first prompted sub-task not yet completed (what a
               perfect skill channel would give; no video, no SAT).
 - none        none: an unconditioned policy (the prompt cannot reach it).
@@ -70,7 +73,8 @@ class RolloutJob:
 def condition_names(profile: Profile) -> list[str]:
     if profile.policy.condition == "z":
         return (["same"] + [f"cross_x{speed:g}" for speed in profile.eval.speeds] + ["tracked"]
-                + (["tracked_cross"] if profile.eval.tracked_cross_rollouts else []))
+                + (["tracked_cross"] if profile.eval.tracked_cross_rollouts else [])
+                + (["tracked_state"] if profile.eval.tracked_state_rollouts and profile.policy.obs != "state" else []))
     return [profile.policy.condition]
 
 
@@ -93,7 +97,8 @@ def run_rollouts(job: RolloutJob) -> list[dict]:
     while len(envs) < len(job.seeds):
         envs.append(rollout_env(profile))
     spec = ObservationSpec.of(profile)
-    skills = [prompt_skill(policy, job.prompted, job.prompt_z, job.prompt_obs, sat) for _ in job.seeds]
+    skills = [prompt_skill(policy, job.prompted, job.prompt_z, job.prompt_obs, sat, job.condition == "tracked_state")
+              for _ in job.seeds]
     done = rollouts(envs[: len(job.seeds)], policy, skills, spec, job.seeds, profile.eval.max_steps,
                     [job.prompted] * len(job.seeds))
     results = []
@@ -148,6 +153,7 @@ def prompt_skills(ctx: StageContext, split: str = "prompt") -> list[dict]:
         source_index = stores["robot"].get_episode(robot.index, ["source_index"])["source_index"]
         entry["tracked"] = z_at_control_steps(entry["same"], source_index, robot.length)
         entry["tracked_obs"] = robot_observations(robot_store.get_episode(robot.index, ["qpos", "sim_state"]), "state", None)
+        entry["tracked_state"], entry["tracked_state_obs"] = entry["tracked"], entry["tracked_obs"]
         for speed in profile.eval.speeds:
             entry[f"cross_x{speed:g}"] = human_prompt_z(ctx, skill_model, human, speed)
         if profile.eval.tracked_cross_rollouts:
@@ -169,11 +175,13 @@ def plan_jobs(profile: Profile, prompts: list[dict], models: tuple[Path, Path]) 
     Each prompt has its own seeds (prompt p: eval.seed + p * eval.rollouts onwards), shared by its
     conditions: a condition the prompt cannot reach (task, none) would otherwise repeat the same
     rollouts once per prompt. models: the policy's and SAT's checkpoints."""
+    diagnostics = {"tracked_cross": profile.eval.tracked_cross_rollouts,
+                   "tracked_state": profile.eval.tracked_state_rollouts}
     jobs = []
     for p, prompt in enumerate(prompts):
         for condition in condition_names(profile):
-            diagnostic = condition == "tracked_cross"  # fewer rollouts, no frames: it only has to tell 0 from tracked
-            count = profile.eval.tracked_cross_rollouts if diagnostic else profile.eval.rollouts
+            diagnostic = condition in diagnostics  # fewer rollouts, no frames: it only has to tell its score from tracked's
+            count = diagnostics.get(condition, profile.eval.rollouts)
             first = profile.eval.seed + p * profile.eval.rollouts
             seeds = [first + r for r in range(count)]
             for start in range(0, len(seeds), profile.eval.batch):

@@ -17,8 +17,8 @@ SMALL = ["engine.workers=1", "engine.device=cpu", "ingest.frame_size=[48,64]", "
          "skill.tcn_pos_window=2", "skill.tcn_neg_window=4", "skill.width=32", "skill.layers=1", "skill.heads=2",
          "skill.ff=64", "skill.prototypes=16", "skill.freeze_prototypes_iters=0", "skill.batch_videos=2",
          "skill.iterations=2", "skill.embed_batch=16", "sat.tokens=8", "sat.layers=1", "sat.ff=64", "sat.epochs=1",
-         "sat.batch=16", "policy.down_dims=[16,32]", "policy.image_feature=16", "policy.epochs=1", "policy.batch=16",
-         "policy.warmup_steps=1"]
+         "sat.batch=16", "policy.mlp_width=32", "policy.mlp_depth=2", "policy.image_feature=16", "policy.epochs=1",
+         "policy.batch=16", "policy.warmup_steps=1"]
 
 
 def test_rig_logs_and_unlabelled_clips_run_through_policy_train(tmp_path):

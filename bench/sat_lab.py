@@ -173,7 +173,8 @@ def train(args) -> None:
         row["points"][f"x{speed:g}"] = where_sat_points(sat, held, held_records, profile.seed)
     if args.rollouts:
         started = time.perf_counter()
-        row["validation"] = closed_loop(ctx, args.run / "policy-train" / "policy.pt", workdir / "sat.pt", args.rollouts)
+        row["validation"] = closed_loop(ctx, args.run / "policy-train" / "policy.pt", workdir / "sat.pt", args.rollouts,
+                                        args.conditions)
         row["rollouts"], row["rollout_s"] = args.rollouts, round(time.perf_counter() - started)
     append_row(args.lab, row)
 
@@ -216,7 +217,7 @@ def train_z_policy(args) -> None:
     if args.rollouts:
         started = time.perf_counter()
         row["validation"] = closed_loop(ctx, workdir / "policy.pt", args.sat or args.run / "sat-train" / "sat.pt",
-                                        args.rollouts)
+                                        args.rollouts, args.conditions)
         row["rollouts"], row["rollout_s"] = args.rollouts, round(time.perf_counter() - started)
     append_row(args.lab, row)
 
@@ -285,6 +286,12 @@ def add_training_arguments(command: argparse.ArgumentParser, run_help: str) -> N
     command.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a profile override (repeatable)")
     command.add_argument("--rollouts", type=int, default=20, help="rollouts per validation prompt and condition (0: none)")
     command.add_argument("--threads", type=int, default=1, help="torch threads")
+    add_conditions_argument(command)
+
+
+def add_conditions_argument(command: argparse.ArgumentParser) -> None:
+    command.add_argument("--conditions", nargs="+", metavar="CONDITION",
+                         help="roll out only these conditions (e.g. same cross_x1 cross_x1.5); default: all")
 
 
 def main() -> None:
@@ -323,8 +330,7 @@ def main() -> None:
                           help="how the trained policy acts, e.g. policy.inference_steps=16 (repeatable)")
     rollouts.add_argument("--rollouts", type=int, default=20, help="rollouts per validation prompt and condition")
     rollouts.add_argument("--threads", type=int, default=1, help="torch threads")
-    rollouts.add_argument("--conditions", nargs="+", metavar="CONDITION",
-                          help="roll out only these conditions (e.g. tracked tracked_state); default: all")
+    add_conditions_argument(rollouts)
     commands.add_parser("table", help="print results.jsonl as a markdown table")
     args = parser.parse_args()
     args.lab.mkdir(parents=True, exist_ok=True)

@@ -123,8 +123,12 @@ def closed_loop(ctx: StageContext, policy_path: Path, sat_path: Path, rollouts: 
     # a camera policy also gets the tracker on the simulator state, as many rollouts as tracked
     profile = ctx.profile.model_copy(update={"eval": ctx.profile.eval.model_copy(
         update={"rollouts": rollouts, "record_frames": 0, "tracked_state_rollouts": rollouts})})
-    jobs = [job for job in plan_jobs(profile, prompt_skills(ctx, split="validation"), (policy_path, sat_path))
-            if not conditions or job.condition in conditions]
+    jobs = plan_jobs(profile, prompt_skills(ctx, split="validation"), (policy_path, sat_path))
+    unknown = set(conditions or ()) - {job.condition for job in jobs}
+    if unknown:
+        raise SystemExit(f"sat_lab: no condition {sorted(unknown)} for this run; it has "
+                         f"{sorted({job.condition for job in jobs})}")
+    jobs = [job for job in jobs if not conditions or job.condition in conditions]
     rows = [result["row"] for job in jobs for result in run_rollouts(job)]
     out = {}
     for condition in dict.fromkeys(r["condition"] for r in rows):

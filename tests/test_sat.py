@@ -104,6 +104,32 @@ def test_side_by_side_rollouts_read_sat_in_one_call_as_each_alone(layout):
     assert not torch.allclose(batched[0], batched[1])
 
 
+def test_sat_with_history_reads_the_observation_steps_back_in_training_and_rollouts():
+    from xskill.data.windows import SkillAlignmentSamples
+    from xskill.eval.rollout import SatSkill, skill_conditions
+
+    episodes = [{"obs": {"qpos": np.arange(n, dtype=np.float32)[:, None] + 100 * e}, "z": np.zeros((n, 8), np.float32)}
+                for e, n in enumerate((5, 7))]
+    obs = SkillAlignmentSamples(episodes, history=3).batch(np.array([0, 2, 4, 5, 11]), np.zeros((2, 8, 8)))["obs"]
+    # (past, now) per sample; the past never reaches into the episode before
+    assert obs["qpos"][:, :, 0].tolist() == [[0, 0], [0, 2], [1, 4], [100, 100], [103, 106]]
+
+    torch.manual_seed(0)
+    sat = SkillAlignmentTransformer("state", {"qpos": (1,)}, 8, SatParams(tokens=8, layers=1, heads=2, ff=32, history=16))
+    skills = [SatSkill(sat, np.ones((10, 8), np.float32), steps_between_calls=8) for _ in range(2)]
+    for skill in skills:
+        skill.start(np.random.default_rng(0))
+    seen = [skills[0].observation({"qpos": torch.full((1, 1), float(t))})["qpos"][0, :, 0].tolist() for t in range(4)]
+    assert seen == [[0, 0], [0, 1], [0, 2], [1, 3]]  # 16 steps back: two replannings of 8
+    # side by side, each rollout reads its own past
+    for skill in skills:
+        skill.start(np.random.default_rng(0))
+    for t in range(3):
+        batched = skill_conditions(skills, {"qpos": torch.tensor([[float(t)], [10.0 * t]])}, [[], []])
+    alone = sat.read({"qpos": torch.tensor([[[0.0], [2.0]], [[0.0], [20.0]]])}, torch.cat([s.demo for s in skills]))
+    torch.testing.assert_close(batched, alone)
+
+
 def test_demo_chunk_batches_hold_few_demos_and_every_state_once():
     from xskill.data.windows import SkillAlignmentSamples
 

@@ -54,6 +54,28 @@ def test_sat_learns_to_read_the_skill_list(tmp_path, variation):
     assert metrics["prototype_match"] > 0.75
 
 
+def test_sat_with_history_tells_going_out_from_coming_back(tmp_path):
+    """The arm goes out and comes back: one skill out, another back, so every position is reached
+    under both and the current state alone cannot tell which is due. One observation back
+    (`sat.history`) gives the direction."""
+    rng = np.random.default_rng(0)
+    skills = rng.normal(size=(4, 8)).astype(np.float32)
+    skills /= np.linalg.norm(skills, axis=1, keepdims=True)
+    phase = np.linspace(0, 1, 20, dtype=np.float32)
+    episodes = []
+    for _ in range(40):
+        out, back = rng.choice(4, size=2, replace=False)
+        qpos = np.zeros((20, 9), np.float32)
+        qpos[:, 0] = np.minimum(2 * phase, 2 - 2 * phase)
+        episodes.append({"obs": {"qpos": qpos}, "z": np.where(phase[:, None] < 0.5, skills[out], skills[back])})
+    matched = {}
+    for history in (0, 3):
+        _, _, metrics = train_sat(episodes, sat_params(history=history), tmp_path / str(history), "cpu", seed=0,
+                                  prototypes=skills)
+        matched[history] = metrics["prototype_match"]
+    assert matched[3] > 0.85 and matched[3] > matched[0] + 0.2, matched
+
+
 def test_split_holds_out_whole_episodes():
     train, held = split_episodes(10, 0.2, seed=0)
     assert len(held) == 2 and len(train) == 8 and not set(train) & set(held)

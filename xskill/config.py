@@ -247,6 +247,10 @@ class SatParams(Section):
         0.0, ge=0, description="std of more training-time noise on the joint positions alone, on top of obs_noise: in "
         "closed loop the arm leaves the demonstrated path, so SAT should read the skill off the objects and the list "
         "rather than off where the arm is")
+    history: int = Field(
+        0, ge=0, description="control steps back of a second observation SAT reads beside the current one (from the "
+        "episode's first step while it is younger): where the arm comes from tells a sub-task just done from one "
+        "about to start; 0: the current observation alone (the paper's)")
     holdout_fraction: float = Field(0.1, ge=0, lt=1)
     checkpoint_every: int = Field(200, ge=1)
 

@@ -111,10 +111,20 @@ class PolicyWindows(EpisodeArrays):
 
 
 class SkillAlignmentSamples(EpisodeArrays):
-    def __init__(self, episodes: Sequence[Episode]):
+    def __init__(self, episodes: Sequence[Episode], history: int = 0):
+        """history: with > 0, each sample's observations are (2, ...) per key: the step this many
+        steps back (the episode's first while it is younger) and the sample's own."""
         super().__init__(episodes)
         self.episode_of = np.repeat(np.arange(len(episodes)), self.lengths)
         self.z_lists = [np.asarray(ep["z"], dtype=np.float32) for ep in episodes]
+        self.history = history
+        self.first_step = np.repeat(np.concatenate([[0], np.cumsum(self.lengths)[:-1]]), self.lengths)
+
+    def observations(self, indices: np.ndarray) -> dict[str, np.ndarray]:
+        if not self.history:
+            return {k: v[indices] for k, v in self.obs.items()}
+        past = np.maximum(indices - self.history, self.first_step[indices])
+        return {k: np.stack([v[past], v[indices]], axis=1) for k, v in self.obs.items()}
 
     def draw_skill_tokens(self, n: int, rng: np.random.Generator, lists: Sequence[np.ndarray] | None = None) -> np.ndarray:
         """A fresh (episodes, n, D) draw of each episode's skill tokens, from its own z list or from
@@ -126,7 +136,7 @@ class SkillAlignmentSamples(EpisodeArrays):
         from, "demo_index": (B,) each state's row in it, "z": (B, D)} numpy arrays."""
         episodes, demo_index = np.unique(self.episode_of[indices], return_inverse=True)
         return {
-            "obs": {k: v[indices] for k, v in self.obs.items()},
+            "obs": self.observations(indices),
             "skill_tokens": skill_tokens[episodes],
             "demo_index": demo_index.astype(np.int64),
             "z": self.z[indices],

@@ -36,10 +36,14 @@ class SatSkill:
     records_z = True
     env_keys: tuple[str, ...] = ()
 
-    def __init__(self, sat: SkillAlignmentTransformer, prompt_z: np.ndarray):
+    def __init__(self, sat: SkillAlignmentTransformer, prompt_z: np.ndarray, steps_between_calls: int = 1):
+        """steps_between_calls: control steps from one call to the next (a replanning's), so that a
+        SAT with history reads the call nearest sat.history steps back."""
         self.sat = sat.eval()
         self.prompt_z = prompt_z
         self.demo: torch.Tensor | None = None
+        self.calls_back = max(round(sat.params.history / steps_between_calls), 1)
+        self.seen: list[dict[str, torch.Tensor]] = []
 
     @torch.no_grad()
     def start(self, rng: np.random.Generator) -> None:
@@ -47,10 +51,19 @@ class SatSkill:
         sat.layout cross, each call then only reads it)."""
         tokens = torch.from_numpy(sample_skill_tokens(self.prompt_z, self.sat.params.tokens, rng)).float()[None]
         self.demo = self.sat.encode_demos(tokens)
+        self.seen = []
+
+    def observation(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """What SAT reads at this call, obs (1, ...) per key: obs itself, or with sat.history the
+        observation of `calls_back` calls ago (the first one's while there are fewer) stacked before it."""
+        if not self.sat.params.history:
+            return obs
+        self.seen = [*self.seen, obs][-(self.calls_back + 1):]
+        return {k: torch.stack([self.seen[0][k], v], dim=1) for k, v in obs.items()}
 
     @torch.no_grad()
     def __call__(self, obs: dict[str, torch.Tensor], completed: Sequence[str]) -> torch.Tensor:
-        return self.sat.read(obs, self.demo)
+        return self.sat.read(self.observation(obs), self.demo)
 
 
 class TaskSkill:
@@ -132,7 +145,9 @@ def skill_conditions(skills: Sequence[SkillSource], obs: dict[str, torch.Tensor]
     encoded prompt). A source with `env_keys` (the diagnostic tracker on the simulator state) also
     reads those keys of its rollout's env observation (env_obs, one dict per rollout)."""
     if all(isinstance(s, SatSkill) and s.sat is skills[0].sat for s in skills):
-        return skills[0].sat.read(obs, torch.cat([s.demo for s in skills]))
+        views = [s.observation({k: v[b : b + 1] for k, v in obs.items()}) for b, s in enumerate(skills)]
+        return skills[0].sat.read({k: torch.cat([v[k] for v in views]) for k in views[0]},
+                                  torch.cat([s.demo for s in skills]))
     conditions = []
     for b, (skill, done) in enumerate(zip(skills, completed, strict=True)):
         view = {k: v[b : b + 1] for k, v in obs.items()}
@@ -354,7 +369,8 @@ def prompt_skill(
         return NoSkill()
     if prompt_obs is not None:
         return TrackedPromptSkill(policy, prompt_obs, prompt_z, on_sim_state=on_sim_state)
-    return SatSkill(sat, prompt_z)
+    between = policy.params.action_horizon if policy.params.execution == "chunks" else 1  # steps per replanning
+    return SatSkill(sat, prompt_z, between)
 
 
 def rollout_scores(

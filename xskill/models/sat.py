@@ -110,7 +110,8 @@ class SkillAlignmentTransformer(nn.Module):
                                             "conv3" if self.frozen_frames else params.image_encoder, params.image_shift)
         if self.frozen_frames:
             self.obs_encoder.image_net.requires_grad_(False)
-        self.state_projection = nn.Linear(self.obs_encoder.out_dim, width)
+        self.steps = 2 if params.history else 1  # observations a state reads: with history, one back and now
+        self.state_projection = nn.Linear(self.obs_encoder.out_dim * self.steps, width)
         self.skill_projection = nn.Linear(z_dim, width)
         layer = nn.TransformerEncoderLayer(
             width, params.heads, params.ff, dropout=0.0, activation="gelu", batch_first=True, norm_first=True
@@ -162,9 +163,11 @@ class SkillAlignmentTransformer(nn.Module):
 
     def read(self, obs: Mapping[str, torch.Tensor], demos: torch.Tensor,
              demo_index: torch.Tensor | None = None) -> torch.Tensor:
-        """obs: (B, ...) per key at the current step; demos: `encode_demos` output (U, tokens, W);
-        demo_index (B,): the demo row each state reads (None: row b for state b) -> predicted z (B, D)."""
-        state = self.state_projection(self.obs_encoder({k: v.unsqueeze(1) for k, v in obs.items()}).squeeze(1))
+        """obs: (B, ...) per key at the current step, with params.history (B, 2, ...): `history`
+        steps back, then now; demos: `encode_demos` output (U, tokens, W); demo_index (B,): the demo
+        row each state reads (None: row b for state b) -> predicted z (B, D)."""
+        steps = obs if self.steps > 1 else {k: v.unsqueeze(1) for k, v in obs.items()}
+        state = self.state_projection(self.obs_encoder(steps).flatten(1))
         batch = state.shape[0]
         if demo_index is None:
             demo_index = torch.arange(batch, device=state.device)

@@ -73,7 +73,7 @@ def train_sat(
     torch.manual_seed(seed)  # weight initialisation
 
     train_ids, held_ids = split_episodes(len(episodes), params.holdout_fraction, seed)
-    train_set = SkillAlignmentSamples([episodes[i] for i in train_ids])
+    train_set = SkillAlignmentSamples([episodes[i] for i in train_ids], params.history)
     retold = None  # per imagined speed, the training demos' retold lists
     if params.imagined_share > 0:
         human_lists = human_lists or {}
@@ -149,7 +149,7 @@ def train_sat(
     sat.eval()
     metrics = {"train_episodes": float(len(train_ids)), "heldout_episodes": float(len(held_ids))}
     if len(held_ids):
-        held_set = SkillAlignmentSamples([episodes[i] for i in held_ids])
+        held_set = SkillAlignmentSamples([episodes[i] for i in held_ids], params.history)
         metrics |= evaluate_sat(sat, held_set, train_set.z.mean(axis=0), seed, prototypes)
     return sat, curve, metrics
 

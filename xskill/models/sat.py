@@ -167,6 +167,10 @@ class SkillAlignmentTransformer(nn.Module):
         steps back, then now; demos: `encode_demos` output (U, tokens, W); demo_index (B,): the demo
         row each state reads (None: row b for state b) -> predicted z (B, D)."""
         steps = obs if self.steps > 1 else {k: v.unsqueeze(1) for k, v in obs.items()}
+        lowdim = next(k for k in self.obs_shapes if k != "image")
+        if steps[lowdim].shape[1:] != (self.steps, *self.obs_shapes[lowdim]):
+            raise ValueError(f"SAT reads {self.steps} observation step(s) a state (sat.history "
+                             f"{self.params.history}); got '{lowdim}' of shape {tuple(obs[lowdim].shape)}")
         state = self.state_projection(self.obs_encoder(steps).flatten(1))
         batch = state.shape[0]
         if demo_index is None:

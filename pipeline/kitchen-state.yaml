@@ -11,5 +11,6 @@ policy:
   # epochs (~28 500 steps), 0.870 / 0.857 at 200, 0.821 / 0.783 at 100; the hinge door stalled
   # mid-swing less (docs/lab/policy-lab.md).
   epochs: 150
+  batch: 256
   # closed-loop checks at a third, two thirds and the end of the ~28 350 steps
   eval_every: 9500

@@ -148,10 +148,13 @@ policy:
   relative_actions: false
   lr: 1.0e-3
   warmup_steps: 500
-  # 50 epochs (~9 450 steps, 0.19 s a step with 2 threads on camera + joints); the state policy
-  # needs 150 (kitchen-state).
+  # 50 epochs in batches of 128 (~18 900 steps; the state policy needs 150 epochs of 256,
+  # kitchen-state). Twice the steps of batch 256 at the same cost a sample (0.195 s a step at one
+  # thread against ~0.36): SAT lab, the camera run's SAT, nine validation orders, same / cross x1 /
+  # cross x1.5 / tracked 60.3 / 51.4 / 51.4 / 68.1 against 53.6 / 54.4 / 48.9 / 55.6 at 256, and
+  # with the tracker on the simulator state (diagnostic) 75.6 against 68.9 (docs/lab/sat-lab.md).
   epochs: 50
-  batch: 256
+  batch: 128
   execution: chunks
   action_horizon: 8
   # Each training window reads the z of a step up to 16 steps (1.3 s) from its own: a prompt's z,
@@ -169,12 +172,12 @@ policy:
   # the test-order report has both seeds (docs/results/kitchen). On the camera run's z and SAT, 0.25
   # gave 45.6 / 42.8 / 41.9 / 56.7 against 53.6 / 54.4 / 48.9 / 55.6 at 0.5 (nine orders, 2 rollouts).
   z_noise: 0.5
-  # Closed-loop checks (4 rollouts) at a third, two thirds and the end of the ~9 450 steps: every
+  # Closed-loop checks (4 rollouts) at a third, two thirds and the end of the ~18 900 steps: every
   # 2000 steps of the state policy's 28 350 (14 checks) they were most of the ~100 s a 1252 s
   # policy-train spent outside its training steps (an estimate: the saves and the loading are in that
   # too). They run the EMA copy with their own generators, so the trained weights do not depend on
   # how often they run.
-  eval_every: 3150
+  eval_every: 6300
   eval_rollouts: 4
 eval:
   max_steps: 480
@@ -184,3 +187,7 @@ eval:
   # per prompt (20 per order): it only has to tell its score from tracked's, and its rollouts fail
   # to the step limit (at 50 per order it was a fifth of evaluate).
   tracked_cross_rollouts: 4
+  # The camera policy's tracker on the simulator state (diagnostic): 4 rollouts per prompt, 20 per
+  # order, enough to tell it from tracked on the joints (13 points apart on the validation orders,
+  # docs/lab/sat-lab.md). It does not run on kitchen-state, whose tracker reads the objects already.
+  tracked_state_rollouts: 4

@@ -30,3 +30,6 @@ skill:
 policy:
   # no simulator to roll the checks out in
   eval_every: 0
+  # the batch the 20-log timing in README was measured at (`kitchen` trains the camera policy in
+  # batches of 128: twice the steps at the same cost a sample)
+  batch: 256

@@ -113,7 +113,9 @@ sat:
   # it, and SAT, reading the arm over the objects, skipped the kettle on the test orders before it
   # had moved. SAT lab, nine validation orders, the mean of same / cross x1 / cross x1.5: seed 0
   # 71.1 at 0.6 against 68.2 at 0.3, 70.1 at 1.0 and 62.3 without; seed 1 76.1 against 68.1, 70.5
-  # and 62.0 (docs/lab/sat-lab.md).
+  # and 62.0 (docs/lab/sat-lab.md). On the camera run's SAT: 52.3 at 0.6 against 41.7 without and
+  # 41.2 at 3.0 (the camera alone); one observation 16 steps back (`history`) gave 54.2, the sphere
+  # prompt unchanged, and stays off.
   joint_noise: 0.6
   # The camera as the policy reads it (the augment stage's 64 px frames, centre-cropped) and the
   # joints, through an image network of its own (not shared with the policy): the skill encoder's

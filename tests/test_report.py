@@ -143,3 +143,21 @@ def test_report_over_two_seeds_pools_them_and_keeps_a_loss_only_both_show(tmp_pa
     assert "| seed 1 (kitchen-seed-1) | 50.0 | 50.0 | - |" in markdown
     assert "| **mean over seeds 0, 1** | **50.0 [50.0, 50.0]** | **37.5 [25.0, 50.0]** | **-** |" in markdown
     assert "Ablation over seed" not in markdown
+
+
+def test_the_camera_trackers_split_is_a_row_of_the_decomposition(tmp_path):
+    """tracked_state (the tracker on the simulator state, fewer rollouts) against tracked (on the
+    joints): the report pairs them on the seeds both ran and names the part that differs."""
+    orders = ["microwave>kettle", "kettle>microwave"]
+    scores = {"tracked_state": 1.0, "tracked": 0.75, "same": 0.5, "cross_x1": 0.5}
+    _run(tmp_path, "kitchen", scores, policy={"condition": "z", "obs": "image+proprio"})
+    rows = [r for c, v in scores.items()
+            for r in _rollout_rows(c, {o: [v] * (4 if c == "tracked_state" else 10) for o in orders})]
+    pq.write_table(pa.Table.from_pylist(rows), tmp_path / "kitchen" / "evaluate" / "rollouts.parquet")
+    result = CliRunner().invoke(app, ["report", "--run", "kitchen", "--runs-dir", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    losses = {(r["from"], r["to"]): r for r in json.loads((tmp_path / "kitchen" / "summary.json").read_text())["losses"]}
+    assert losses["tracked_state", "tracked"]["lost"] == 0.25
+    markdown = (tmp_path / "kitchen" / "summary.md").read_text()
+    assert "the tracker on the joints alone in place of the joints and the objects' state" in markdown
+    assert "| kitchen | tracked_state | 100.0" in markdown

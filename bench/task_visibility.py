@@ -1,6 +1,6 @@
 """How much of the camera view each sub-task changes: what a camera policy or SAT can see of it.
 
-    python bench/task_visibility.py --profile kitchen [--out /tmp/visibility.png]
+    python bench/task_visibility.py --profile kitchen [--set sim.camera.distance=1.8] [--out /tmp/visibility.png]
 
 From the kitchen's start state, each sub-task's objects are set to their goal (the arm left where
 it is) and both states are rendered as the profile's policy reads them (the render size, the
@@ -29,10 +29,12 @@ from xskill.sim.render import SceneRenderer  # noqa: E402
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--profile", default="kitchen", help="whose camera, render size and crop")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a profile override, e.g. another camera (repeatable)")
     parser.add_argument("--threshold", type=int, default=30, help="colour change (sum over RGB) that counts")
     parser.add_argument("--out", type=Path, help="a PNG of before / after / difference per sub-task")
     args = parser.parse_args()
-    profile = load_profile(args.profile)
+    profile = load_profile(args.profile, args.set)
     spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
     env = KitchenEnv(init_noise=0.0)
     env.reset(seed=0)

@@ -2,7 +2,8 @@
 
 For every rollout of a SAT condition (same, cross_x1, ...) in `runs/<run>/evaluate`, at every step:
 SAT's z (recorded by evaluate) beside the z the `tracked` control would have given in that state
-(the rollout's robot prompt's z at its frame nearest the state, searched forward, as in evaluate). Each z is
+(the rollout's robot prompt's z at its frame nearest the state, searched forward, as in evaluate; the
+tracker matches the joints and the simulator's object state, whatever the policy reads). Each z is
 read as the prompt frame whose z is nearest it (cosine), and that frame's sub-task: does SAT point
 at the sub-task the robot is in, one already done, or one still ahead?
 
@@ -62,7 +63,7 @@ def compare(run: Path) -> list[dict]:
         unit_prompt = unit_rows(prompt_z)
         arrays = store.get_episode(row["index"], ["z_pred", "sim_state"])
         states = robot_observations({"qpos": arrays["sim_state"][:, :N_ROBOT_JOINTS], "sim_state": arrays["sim_state"]}, "state", None)
-        tracker = TrackedPromptSkill(policy, prompt_obs, prompt_z)
+        tracker = TrackedPromptSkill(policy, prompt_obs, prompt_z, on_sim_state=True)
         tracker.start(np.random.default_rng(0))
         tracked_index = np.zeros(len(arrays["z_pred"]), np.int64)
         for t in range(len(tracked_index)):

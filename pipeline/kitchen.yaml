@@ -92,7 +92,9 @@ sat:
   # An epoch is every robot frame (~50k, ~171 steps of 256 after the held-out split). At 3 epochs
   # the loss was still falling fast (0.36 -> 0.10 over the last 400 steps; held-out MSE 0.131 vs
   # 0.378 for the mean) and SAT's z scored 64.5 / 26.5 / 4.0 where the tracked z scored 81.5
-  # (docs/lab/kitchen-runs.md).
+  # (docs/lab/kitchen-runs.md). On the 6eff26b camera run's z, nine validation orders, the mean of
+  # same / cross x1 / cross x1.5: 45.4-51.7 at 10 epochs (three draws of SAT's training) against
+  # 36.0 at 5 and 44.4 at 20 (docs/lab/sat-lab.md).
   epochs: 10
   batch: 256
   # Half the demos read, each epoch, their list retold from the human training videos (RHyME's
@@ -115,7 +117,7 @@ sat:
   # 71.1 at 0.6 against 68.2 at 0.3, 70.1 at 1.0 and 62.3 without; seed 1 76.1 against 68.1, 70.5
   # and 62.0 (docs/lab/sat-lab.md). On the camera run's SAT: 52.3 at 0.6 against 41.7 without and
   # 41.2 at 3.0 (the camera alone); one observation 16 steps back (`history`) gave 54.2, the sphere
-  # prompt unchanged, and stays off.
+  # prompt unchanged, and 48 back 51.0 against 51.7 on the 6eff26b run: it stays off.
   joint_noise: 0.6
   # The camera as the policy reads it (the augment stage's 64 px frames, centre-cropped) and the
   # joints, through an image network of its own (not shared with the policy): the skill encoder's

@@ -35,7 +35,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, help="a PNG of before / after / difference per sub-task")
     args = parser.parse_args()
     profile = load_profile(args.profile, args.set)
-    spec = ObservationSpec(profile.policy.obs, profile.augment.size, profile.augment.crop)
+    spec = ObservationSpec.of(profile)
     env = KitchenEnv(init_noise=0.0)
     env.reset(seed=0)
     start = env.get_sim_state()

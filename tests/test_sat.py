@@ -130,6 +130,42 @@ def test_sat_with_history_reads_the_observation_steps_back_in_training_and_rollo
     torch.testing.assert_close(batched, alone)
 
 
+def test_sat_with_memory_reads_the_joints_steps_back_in_training_and_rollouts():
+    from xskill.data.windows import SkillAlignmentSamples
+    from xskill.eval.rollout import SatSkill, skill_conditions
+    from xskill.models.sat import memory_key
+
+    episodes = [{"obs": {"qpos": np.arange(n, dtype=np.float32)[:, None] + 100 * e,
+                         "image": np.zeros((n, 4, 4, 3), np.uint8)}, "z": np.zeros((n, 8), np.float32)}
+                for e, n in enumerate((5, 7))]
+    obs = SkillAlignmentSamples(episodes, memory=(1, 3)).batch(np.array([0, 2, 4, 5, 11]), np.zeros((2, 8, 8)))["obs"]
+    assert obs["qpos"][:, 0].tolist() == [0, 2, 4, 100, 106]  # the current step as without memory
+    # (1 back, 3 back) per sample, never reaching into the episode before; no image is remembered
+    assert obs[memory_key("qpos")][:, :, 0].tolist() == [[0, 0], [1, 0], [3, 1], [100, 100], [105, 103]]
+    assert memory_key("image") not in obs
+
+    torch.manual_seed(0)
+    sat = SkillAlignmentTransformer("state", {"qpos": (1,)}, 8,
+                                    SatParams(tokens=8, layers=1, heads=2, ff=32, memory=[8, 24]))
+    skills = [SatSkill(sat, np.ones((10, 8), np.float32), steps_between_calls=8) for _ in range(2)]
+    for skill in skills:
+        skill.start(np.random.default_rng(0))
+    seen = [skills[0].observation({"qpos": torch.full((1, 1), float(t))}) for t in range(5)]
+    assert [v["qpos"][0, 0].item() for v in seen] == [0, 1, 2, 3, 4]
+    # one and three replannings of 8 steps back
+    assert [v[memory_key("qpos")][0, :, 0].tolist() for v in seen] == [[0, 0], [0, 0], [1, 0], [2, 0], [3, 1]]
+    for skill in skills:
+        skill.start(np.random.default_rng(0))
+    for t in range(3):
+        batched = skill_conditions(skills, {"qpos": torch.tensor([[float(t)], [10.0 * t]])}, [[], []])
+    alone = sat.read({"qpos": torch.tensor([[2.0], [20.0]]), memory_key("qpos"): torch.tensor([[[1.0], [0.0]], [[10.0], [0.0]]])},
+                     torch.cat([s.demo for s in skills]))
+    torch.testing.assert_close(batched, alone)
+    # what it remembers moves its reading
+    moved = sat.read({"qpos": torch.tensor([[2.0]]), memory_key("qpos"): torch.tensor([[[5.0], [5.0]]])}, skills[0].demo)
+    assert not torch.allclose(moved, alone[:1])
+
+
 def test_demo_chunk_batches_hold_few_demos_and_every_state_once():
     from xskill.data.windows import SkillAlignmentSamples
 

@@ -76,6 +76,30 @@ def test_sat_with_history_tells_going_out_from_coming_back(tmp_path):
     assert matched[3] > 0.85 and matched[3] > matched[0] + 0.2, matched
 
 
+def test_sat_with_memory_tells_a_sub_task_done_from_one_not_begun(tmp_path):
+    """The arm waits, makes a trip out and back (the first skill, whose effect no observation
+    shows, as the camera does not see the light switch), then waits where it began (the second
+    skill). Standing there, only where the arm has been (`sat.memory`) tells which is due."""
+    rng = np.random.default_rng(0)
+    skills = rng.normal(size=(4, 8)).astype(np.float32)
+    skills /= np.linalg.norm(skills, axis=1, keepdims=True)
+    trip = np.concatenate([np.linspace(0, 1, 5), np.linspace(1, 0, 5)]).astype(np.float32)
+    position = np.concatenate([np.zeros(10, np.float32), trip, np.zeros(10, np.float32)])
+    episodes = []
+    for _ in range(40):
+        first, second = rng.choice(4, size=2, replace=False)
+        qpos = np.zeros((30, 9), np.float32)
+        qpos[:, 0] = position
+        z = np.where(np.arange(30)[:, None] < 20, skills[first], skills[second])
+        episodes.append({"obs": {"qpos": qpos}, "z": z})
+    matched = {}
+    for memory in ([], [5, 10, 15]):
+        _, _, metrics = train_sat(episodes, sat_params(memory=memory), tmp_path / str(len(memory)), "cpu", seed=0,
+                                  prototypes=skills)
+        matched[len(memory)] = metrics["prototype_match"]
+    assert matched[3] > 0.8 and matched[3] > matched[0] + 0.15, matched
+
+
 def test_split_holds_out_whole_episodes():
     train, held = split_episodes(10, 0.2, seed=0)
     assert len(held) == 2 and len(train) == 8 and not set(train) & set(held)

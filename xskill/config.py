@@ -251,6 +251,11 @@ class SatParams(Section):
         0, ge=0, description="control steps back of a second observation SAT reads beside the current one (from the "
         "episode's first step while it is younger): where the arm comes from tells a sub-task just done from one "
         "about to start; 0: the current observation alone (the paper's)")
+    memory: list[PositiveInt] = Field(
+        [], description="control steps back of past low-dim observations (the joints; with obs 'state' the object "
+        "state too) SAT reads beside the current observation, each from the episode's first step while it is "
+        "younger: where the arm has been tells a sub-task the camera cannot see done (the light switch) from one not "
+        "yet begun; []: none (the paper's)")
     holdout_fraction: float = Field(0.1, ge=0, lt=1)
     checkpoint_every: int = Field(200, ge=1)
 

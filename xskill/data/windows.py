@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from xskill.models.sat import sample_skill_tokens
+from xskill.models.obs_encoder import IMAGE_KEY
+from xskill.models.sat import memory_key, sample_skill_tokens
 
 Episode = Mapping[str, Any]
 
@@ -111,20 +112,32 @@ class PolicyWindows(EpisodeArrays):
 
 
 class SkillAlignmentSamples(EpisodeArrays):
-    def __init__(self, episodes: Sequence[Episode], history: int = 0):
+    def __init__(self, episodes: Sequence[Episode], history: int = 0, memory: Sequence[int] = ()):
         """history: with > 0, each sample's observations are (2, ...) per key: the step this many
-        steps back (the episode's first while it is younger) and the sample's own."""
+        steps back and the sample's own. memory: steps back of the low-dim observations SAT also
+        reads, (M, ...) per low-dim key under `memory_key(key)`. A step before the episode's start
+        reads its first."""
         super().__init__(episodes)
         self.episode_of = np.repeat(np.arange(len(episodes)), self.lengths)
         self.z_lists = [np.asarray(ep["z"], dtype=np.float32) for ep in episodes]
         self.history = history
+        self.memory = tuple(memory)
         self.first_step = np.repeat(np.concatenate([[0], np.cumsum(self.lengths)[:-1]]), self.lengths)
+
+    def steps_back(self, indices: np.ndarray, steps: int) -> np.ndarray:
+        return np.maximum(indices - steps, self.first_step[indices])
 
     def observations(self, indices: np.ndarray) -> dict[str, np.ndarray]:
         if not self.history:
-            return {k: v[indices] for k, v in self.obs.items()}
-        past = np.maximum(indices - self.history, self.first_step[indices])
-        return {k: np.stack([v[past], v[indices]], axis=1) for k, v in self.obs.items()}
+            obs = {k: v[indices] for k, v in self.obs.items()}
+        else:
+            past = self.steps_back(indices, self.history)
+            obs = {k: np.stack([v[past], v[indices]], axis=1) for k, v in self.obs.items()}
+        if self.memory:
+            remembered = [self.steps_back(indices, m) for m in self.memory]
+            obs |= {memory_key(k): np.stack([v[r] for r in remembered], axis=1)
+                    for k, v in self.obs.items() if k != IMAGE_KEY}
+        return obs
 
     def draw_skill_tokens(self, n: int, rng: np.random.Generator, lists: Sequence[np.ndarray] | None = None) -> np.ndarray:
         """A fresh (episodes, n, D) draw of each episode's skill tokens, from its own z list or from

@@ -26,7 +26,7 @@ from xskill.data.frames import center_crop, fit_frames
 from xskill.eval.metrics import in_order_completed, summarise_rollouts
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
 from xskill.models.normalizer import MinMaxNormalizer
-from xskill.models.sat import SkillAlignmentTransformer, sample_skill_tokens
+from xskill.models.sat import SkillAlignmentTransformer, memory_key, sample_skill_tokens
 from xskill.sim.kitchen import KitchenEnv, task_distance
 
 
@@ -38,11 +38,13 @@ class SatSkill:
 
     def __init__(self, sat: SkillAlignmentTransformer, prompt_z: np.ndarray, steps_between_calls: int = 1):
         """steps_between_calls: control steps from one call to the next (a replanning's), so that a
-        SAT with history reads the call nearest sat.history steps back."""
+        SAT with history or memory reads the call nearest so many steps back."""
         self.sat = sat.eval()
         self.prompt_z = prompt_z
         self.demo: torch.Tensor | None = None
         self.calls_back = max(round(sat.params.history / steps_between_calls), 1)
+        self.memory_calls = [max(round(m / steps_between_calls), 1) for m in sat.params.memory]
+        self.kept = 1 + max([self.calls_back if sat.params.history else 0, *self.memory_calls])  # calls it reads back to
         self.seen: list[dict[str, torch.Tensor]] = []
 
     @torch.no_grad()
@@ -54,12 +56,21 @@ class SatSkill:
         self.seen = []
 
     def observation(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """What SAT reads at this call, obs (1, ...) per key: obs itself, or with sat.history the
-        observation of `calls_back` calls ago (the first one's while there are fewer) stacked before it."""
-        if not self.sat.params.history:
-            return obs
-        self.seen = [*self.seen, obs][-(self.calls_back + 1):]
-        return {k: torch.stack([self.seen[0][k], v], dim=1) for k, v in obs.items()}
+        """What SAT reads at this call, obs (1, ...) per key: obs itself; with sat.history the
+        observation of `calls_back` calls ago stacked before it; with sat.memory the low-dim keys
+        of the calls so many back. Before the first call, the first call's observation."""
+        self.seen = [*self.seen, obs][-self.kept:]
+
+        def back(calls: int) -> dict[str, torch.Tensor]:
+            return self.seen[max(len(self.seen) - 1 - calls, 0)]
+
+        view = dict(obs)
+        if self.sat.params.history:
+            view = {k: torch.stack([back(self.calls_back)[k], v], dim=1) for k, v in obs.items()}
+        if self.memory_calls:
+            view |= {memory_key(k): torch.stack([back(c)[k] for c in self.memory_calls], dim=1)
+                     for k in self.sat.lowdim_keys}
+        return view
 
     @torch.no_grad()
     def __call__(self, obs: dict[str, torch.Tensor], completed: Sequence[str]) -> torch.Tensor:

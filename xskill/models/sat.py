@@ -14,6 +14,10 @@ Two layouts (`sat.layout`):
 
 The token width is the skill size D (the authors' code uses one width, 256, for both).
 
+With `memory` the state also carries the low-dim observations of some steps back, normalised as
+the current ones and projected with them: from the camera two sub-tasks' completion cannot be seen
+(the light switch, the bottom burner), only where the arm has been.
+
 With `image_encoder` 'skill' the camera goes through the skill encoder's frame CNN with the weights
 skill-embed trained (`load_frame_encoder`), frozen: features learnt on both embodiments' frames,
 and no image network to train.
@@ -33,6 +37,11 @@ from xskill.config import SatParams
 from xskill.models.obs_encoder import make_obs_encoder
 
 POSITION_INIT_STD = 0.02
+
+
+def memory_key(key: str) -> str:
+    """The observation key of a low-dim key's past steps (M, dim) that SAT's memory reads (`sat.memory`)."""
+    return f"{key}@memory"
 
 
 def sample_skill_indices(length: int, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -111,7 +120,9 @@ class SkillAlignmentTransformer(nn.Module):
         if self.frozen_frames:
             self.obs_encoder.image_net.requires_grad_(False)
         self.steps = 2 if params.history else 1  # observations a state reads: with history, one back and now
-        self.state_projection = nn.Linear(self.obs_encoder.out_dim * self.steps, width)
+        self.lowdim_keys = self.obs_encoder.lowdim_keys
+        remembered = len(params.memory) * sum(self.obs_shapes[k][0] for k in self.lowdim_keys)
+        self.state_projection = nn.Linear(self.obs_encoder.out_dim * self.steps + remembered, width)
         self.skill_projection = nn.Linear(z_dim, width)
         layer = nn.TransformerEncoderLayer(
             width, params.heads, params.ff, dropout=0.0, activation="gelu", batch_first=True, norm_first=True
@@ -164,14 +175,20 @@ class SkillAlignmentTransformer(nn.Module):
     def read(self, obs: Mapping[str, torch.Tensor], demos: torch.Tensor,
              demo_index: torch.Tensor | None = None) -> torch.Tensor:
         """obs: (B, ...) per key at the current step, with params.history (B, 2, ...): `history`
-        steps back, then now; demos: `encode_demos` output (U, tokens, W); demo_index (B,): the demo
-        row each state reads (None: row b for state b) -> predicted z (B, D)."""
-        steps = obs if self.steps > 1 else {k: v.unsqueeze(1) for k, v in obs.items()}
-        lowdim = next(k for k in self.obs_shapes if k != "image")
+        steps back, then now; with params.memory also (B, M, dim) per low-dim key under
+        `memory_key(key)`, its M remembered steps; demos: `encode_demos` output (U, tokens, W);
+        demo_index (B,): the demo row each state reads (None: row b for state b) -> predicted z (B, D)."""
+        steps = {k: obs[k] if self.steps > 1 else obs[k].unsqueeze(1) for k in self.obs_shapes}
+        lowdim = self.lowdim_keys[0]
         if steps[lowdim].shape[1:] != (self.steps, *self.obs_shapes[lowdim]):
             raise ValueError(f"SAT reads {self.steps} observation step(s) a state (sat.history "
                              f"{self.params.history}); got '{lowdim}' of shape {tuple(obs[lowdim].shape)}")
-        state = self.state_projection(self.obs_encoder(steps).flatten(1))
+        features = [self.obs_encoder(steps).flatten(1)]
+        if self.params.memory:
+            # normalised as the current step is, so the projection compares where the arm was with where it is
+            features += [self.obs_encoder.normalizers[k].normalize(obs[memory_key(k)].float()).flatten(1)
+                         for k in self.lowdim_keys]
+        state = self.state_projection(torch.cat(features, dim=1))
         batch = state.shape[0]
         if demo_index is None:
             demo_index = torch.arange(batch, device=state.device)

@@ -9,7 +9,8 @@ embodiment's z; with several `imagined_speeds`, each retold list is drawn from t
 at one of them, as a faster prompt would show them; with `imagined_candidates` > 1 each epoch
 tells it again from other human videos. With `list_speeds` and `list_dropout` each epoch's lists
 are replayed at random speeds and thinned, as a prompt played faster (or shown by a slower
-demonstrator) gives them. Whole episodes are held out, because frames of one episode are
+demonstrator) gives them. With `memory` each state also carries the joints of some steps back,
+which a rollout keeps from its own past replannings. Whole episodes are held out, because frames of one episode are
 near-duplicates: a frame-level split would measure memorisation. Checkpoint and resume work as
 in the policy loop.
 """
@@ -33,7 +34,7 @@ from xskill.data.windows import (
     shuffled_batches,
     to_torch,
 )
-from xskill.models.sat import SkillAlignmentTransformer
+from xskill.models.sat import SkillAlignmentTransformer, memory_key
 from xskill.train.checkpoint import GeneratorState, TrainingCheckpoint, load_checkpoint, save_checkpoint
 from xskill.train.curves import CurveLog, Progress
 from xskill.train.distributed import current_ranks
@@ -73,7 +74,7 @@ def train_sat(
     torch.manual_seed(seed)  # weight initialisation
 
     train_ids, held_ids = split_episodes(len(episodes), params.holdout_fraction, seed)
-    train_set = SkillAlignmentSamples([episodes[i] for i in train_ids], params.history)
+    train_set = SkillAlignmentSamples([episodes[i] for i in train_ids], params.history, params.memory)
     retold = None  # per imagined speed, the training demos' retold lists
     if params.imagined_share > 0:
         human_lists = human_lists or {}
@@ -149,7 +150,7 @@ def train_sat(
     sat.eval()
     metrics = {"train_episodes": float(len(train_ids)), "heldout_episodes": float(len(held_ids))}
     if len(held_ids):
-        held_set = SkillAlignmentSamples([episodes[i] for i in held_ids], params.history)
+        held_set = SkillAlignmentSamples([episodes[i] for i in held_ids], params.history, params.memory)
         metrics |= evaluate_sat(sat, held_set, train_set.z.mean(axis=0), seed, prototypes)
     return sat, curve, metrics
 
@@ -157,10 +158,11 @@ def train_sat(
 def training_observations(obs: Mapping[str, torch.Tensor], params: SatParams,
                           generator: torch.Generator) -> dict[str, torch.Tensor]:
     """A batch's observations as SAT trains on them: the evaluation's noise on every joint and
-    object position, and `joint_noise` more on the joints alone."""
+    object position (remembered ones too), and `joint_noise` more on the joints alone."""
     obs = add_observation_noise(obs, params.obs_noise, generator)
-    if params.joint_noise and "qpos" in obs:
-        obs |= add_observation_noise({"qpos": obs["qpos"]}, params.joint_noise, generator)
+    if params.joint_noise:
+        joints = {k: obs[k] for k in ("qpos", memory_key("qpos")) if k in obs}
+        obs |= add_observation_noise(joints, params.joint_noise, generator)
     return obs
 
 

@@ -119,6 +119,12 @@ sat:
   # 41.2 at 3.0 (the camera alone); one observation 16 steps back (`history`) gave 54.2, the sphere
   # prompt unchanged, and 48 back 51.0 against 51.7 on the 6eff26b run: it stays off.
   joint_noise: 0.6
+  # The joints 16, 32, 64, 128 and 256 steps back beside the current observation: the camera does
+  # not show the light switch or the bottom burner done, where the arm has been does. On the camera
+  # run at 877104b, nine validation orders, the mean of same / cross x1 / cross x1.5 over three
+  # draws of SAT's training: 50.8 / 54.0 / 50.2 against 45.7 / 50.7 / 47.4 without (every draw up,
+  # cross x1 +5.6, cross x1.5 +4.6, same +0.8; docs/lab/sat-lab.md).
+  memory: [16, 32, 64, 128, 256]
   # The camera as the policy reads it (the augment stage's 64 px frames, centre-cropped) and the
   # joints, through an image network of its own (not shared with the policy): the skill encoder's
   # three-layer CNN, trained from scratch, each training image shifted by up to 4 px. The same CNN

@@ -163,7 +163,7 @@ def train(args) -> None:
     train_s = time.perf_counter() - started
     save_sat(workdir / "sat.pt", sat)
     train_ids, held_ids = split_episodes(len(episodes), profile.sat.holdout_fraction, profile.seed)
-    held = SkillAlignmentSamples([episodes[i] for i in held_ids], sat.params.history, sat.params.memory)
+    held = SkillAlignmentSamples.for_sat([episodes[i] for i in held_ids], sat.params, sat.clip_steps)
     held_records = [records[i] for i in held_ids]
     row = {"name": args.name, "run": args.run.name, "set": args.set, "layout": profile.sat.layout,
            "steps": int(curve.rows[-1]["step"]), "train_s": round(train_s), "threads": torch.get_num_threads(),
@@ -196,7 +196,7 @@ def points(args) -> None:
         groups.setdefault(record.tasks[0] if args.split == "train" else ">".join(record.tasks), []).append(i)
     print("| episodes | count | list | at the robot's sub-task | ahead | ahead, first sub-task |\n|---|---|---|---|---|---|")
     for name, indices in sorted(groups.items()):
-        samples = SkillAlignmentSamples([episodes[i] for i in indices], sat.params.history, sat.params.memory)
+        samples = SkillAlignmentSamples.for_sat([episodes[i] for i in indices], sat.params, sat.clip_steps)
         group = [records[i] for i in indices]
         lists = {"own": None} | {f"x{speed:g}": speed for speed in dict.fromkeys([1.0, *profile.eval.speeds])}
         for label, speed in lists.items():

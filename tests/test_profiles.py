@@ -39,6 +39,10 @@ def test_set_goes_through_the_same_validation():
     with pytest.raises(ProfileError, match=r"skill\.width \(128\) wide: sat\.image_feature is 64"):
         load_profile("kitchen", ["sat.image_encoder=skill"])
     assert load_profile("kitchen", ["sat.image_encoder=skill", "sat.image_feature=128"]).sat.image_encoder == "skill"
+    with pytest.raises(ProfileError, match=r"sat\.skill_memory .* needs sat\.obs 'image\+proprio' \(got 'state'\)"):
+        load_profile("kitchen-state", ["sat.skill_memory=[0, 64]"])
+    with pytest.raises(ProfileError, match=r"needs skill\.clip_frames 'first_last'"):
+        load_profile("kitchen", ["sat.skill_memory=[0]", "skill.clip_frames=all"])
 
 
 def test_extends_and_unknown_profile(tmp_path):

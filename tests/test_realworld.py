@@ -9,6 +9,7 @@ from typer.testing import CliRunner
 from xskill.cli import app
 from xskill.io.episode_store import EpisodeStore
 from xskill.io.tables import read_episodes
+from xskill.train.sat import load_sat
 
 runner = CliRunner()
 # The realworld profile with the networks and data sizes shrunk to seconds on a CPU.
@@ -32,7 +33,9 @@ def test_rig_logs_and_unlabelled_clips_run_through_policy_train(tmp_path):
     sets = [item for key in SMALL for item in ("--set", key)]
     result = runner.invoke(app, ["run", "--profile", "realworld", "--runs-dir", str(tmp_path / "runs"), "--run", "rig",
                                  "--until", "policy-train", "--set", f"ingest.teleop=[{logs}]",
-                                 "--set", f"ingest.videos=[{clips}]", *sets], catch_exceptions=False)
+                                 "--set", f"ingest.videos=[{clips}]", *sets,
+                                 # SAT remembering what the robot did: it carries the skill encoder
+                                 "--set", "sat.skill_memory=[0,4]"], catch_exceptions=False)
     assert result.exit_code == 0, result.output
     run = tmp_path / "runs" / "rig"
     human = EpisodeStore.open(run / "ingest/human.zarr")
@@ -45,4 +48,6 @@ def test_rig_logs_and_unlabelled_clips_run_through_policy_train(tmp_path):
     summary = (run / "prototype-cluster/summary.md").read_text()
     assert "retrieval" in summary and "skipped" in summary.lower() and "usage" in summary.lower()
     assert "prototype-cluster: skipped retrieval" in result.output
-    assert (run / "policy-train/policy.pt").is_file() and (run / "sat-train/sat.pt").is_file()
+    assert (run / "policy-train/policy.pt").is_file()
+    sat = load_sat(run / "sat-train/sat.pt")
+    assert sat.clip_steps == 4 and sat.clip_config["image_size"] == 40  # skill.clip_len frames, at the robot's rate

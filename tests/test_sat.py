@@ -166,6 +166,54 @@ def test_sat_with_memory_reads_the_joints_steps_back_in_training_and_rollouts():
     assert not torch.allclose(moved, alone[:1])
 
 
+def test_sat_with_skill_memory_reads_its_own_executed_clips_in_training_and_rollouts(tmp_path):
+    from xskill.config import SkillParams
+    from xskill.data.augment import center_crop_normalise
+    from xskill.data.windows import SkillAlignmentSamples
+    from xskill.eval.rollout import SatSkill
+    from xskill.models.sat import EXECUTED_SKILLS_KEY
+
+    # each step's z is its index + 1 (+ 100 per episode), so a read tells which clip it is
+    episodes = [{"obs": {"qpos": np.zeros((n, 1), np.float32)},
+                 "z": np.repeat(np.arange(1, n + 1, dtype=np.float32)[:, None] + 100 * e, 2, axis=1)}
+                for e, n in enumerate((30, 40))]
+    samples = SkillAlignmentSamples(episodes, skill_memory=(0, 8), clip_steps=4)
+    obs = samples.batch(np.array([3, 4, 12, 29, 30, 45]), np.zeros((2, 8, 2)))["obs"]
+    # the clip starting 4 steps before t (it ended at t - 1), and 8 steps before that; zeros while
+    # the episode is too young, never a clip of the episode before
+    assert obs[EXECUTED_SKILLS_KEY][:, :, 0].tolist() == [[0, 0], [1, 0], [9, 1], [26, 18], [0, 0], [112, 104]]
+    with pytest.raises(ValueError, match="clip_steps"):
+        SkillAlignmentSamples(episodes, skill_memory=(0,))
+
+    torch.manual_seed(0)
+    clip_encoder = {"params": SkillParams(width=8, layers=1, heads=2, ff=16, clip_len=16).model_dump(mode="json"),
+                    "image_size": 36, "clip_steps": 16}
+    sat = SkillAlignmentTransformer("image+proprio", {"image": (36, 36, 3), "qpos": (1,)}, 8,
+                                    SatParams(tokens=8, layers=1, heads=2, ff=32, skill_memory=[0, 16]),
+                                    feature_dim=8, clip_encoder=clip_encoder)
+    sat.load_clip_encoder(sat.clip_encoder.state_dict(), torch.full((8,), 0.5))
+    save_sat(tmp_path / "sat.pt", sat)
+    sat = load_sat(tmp_path / "sat.pt")  # the encoder and its centring travel in the checkpoint
+    assert torch.equal(sat.executed_z_mean, torch.full((8,), 0.5)) and sat.clip_steps == 16
+    skill = SatSkill(sat, np.ones((10, 8), np.float32), steps_between_calls=8)
+    skill.start(np.random.default_rng(0))
+    frames = torch.randint(0, 256, (6, 1, 36, 36, 3), dtype=torch.uint8)
+    seen = [skill.observation({"image": frames[c], "qpos": torch.zeros(1, 1)})[EXECUTED_SKILLS_KEY] for c in range(6)]
+
+    def clip(first: int, last: int) -> torch.Tensor:
+        return sat.embed_executed(center_crop_normalise(torch.stack([frames[first], frames[last]], dim=1), 36))[0]
+
+    zeros = torch.zeros(8)
+    # a clip spans two calls of 8 steps: none before the third call; then this call's, and two calls back's
+    for c in (0, 1):
+        assert torch.equal(seen[c][0], torch.stack([zeros, zeros]))
+    torch.testing.assert_close(seen[2][0], torch.stack([clip(0, 2), zeros]))
+    torch.testing.assert_close(seen[5][0], torch.stack([clip(3, 5), clip(1, 3)]))
+    view = skill.observation({"image": frames[0], "qpos": torch.zeros(1, 1)})
+    moved = dict(view, **{EXECUTED_SKILLS_KEY: torch.zeros_like(view[EXECUTED_SKILLS_KEY])})
+    assert not torch.allclose(sat.read(view, skill.demo), sat.read(moved, skill.demo))  # what it did moves its reading
+
+
 def test_demo_chunk_batches_hold_few_demos_and_every_state_once():
     from xskill.data.windows import SkillAlignmentSamples
 

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from xskill.config import SatParams
-from xskill.models.skill_encoder import FrameEncoder
+from xskill.models.skill_encoder import FrameEncoder, SkillEncoder
 from xskill.train.sat import split_episodes, train_sat, training_observations, varied_skill_lists
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # see conftest
@@ -98,6 +98,34 @@ def test_sat_with_memory_tells_a_sub_task_done_from_one_not_begun(tmp_path):
                                   prototypes=skills)
         matched[len(memory)] = metrics["prototype_match"]
     assert matched[3] > 0.8 and matched[3] > matched[0] + 0.15, matched
+
+
+def test_sat_with_skill_memory_tells_where_it_is_from_what_it_has_done(tmp_path):
+    """The state never changes and the first skill lasts a random 8-16 steps: nothing observed
+    tells whether it is done. The robot's own executed skill (`sat.skill_memory`, the cached z of
+    its clip that just ended) does, but for the clip's span after the switch."""
+    from xskill.config import SkillParams
+
+    rng = np.random.default_rng(0)
+    skills = rng.normal(size=(4, 8)).astype(np.float32)
+    skills /= np.linalg.norm(skills, axis=1, keepdims=True)
+    episodes = []
+    for _ in range(40):
+        first, second = rng.choice(4, size=2, replace=False)
+        z = np.where(np.arange(30)[:, None] < rng.integers(8, 17), skills[first], skills[second])
+        episodes.append({"obs": {"qpos": np.zeros((30, 9), np.float32)}, "z": z})
+    # the encoder a rollout would embed its clips with; training reads the cached z
+    encoder_params = SkillParams(width=8, layers=1, heads=2, ff=16, clip_len=3)
+    clip_encoder = {"config": {"params": encoder_params.model_dump(mode="json"), "image_size": 36, "clip_steps": 3},
+                    "state": SkillEncoder(encoder_params, 36).state_dict(), "z_mean": np.zeros(8, np.float32)}
+    matched = {}
+    for skill_memory in ([], [0]):
+        _, _, metrics = train_sat(episodes, sat_params(skill_memory=skill_memory), tmp_path / str(len(skill_memory)),
+                                  "cpu", seed=0, prototypes=skills, clip_encoder=clip_encoder)
+        matched[len(skill_memory)] = metrics["prototype_match"]
+    assert matched[1] > 0.8 and matched[1] > matched[0] + 0.15, matched
+    with pytest.raises(ValueError, match="trained skill encoder"):
+        train_sat(episodes, sat_params(skill_memory=[0]), tmp_path / "none", "cpu", seed=0)
 
 
 def test_split_holds_out_whole_episodes():

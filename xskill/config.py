@@ -17,6 +17,7 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    NonNegativeInt,
     PositiveFloat,
     PositiveInt,
     ValidationError,
@@ -256,6 +257,10 @@ class SatParams(Section):
         "state too) SAT reads beside the current observation, each from the episode's first step while it is "
         "younger: where the arm has been tells a sub-task the camera cannot see done (the light switch) from one not "
         "yet begun; []: none (the paper's)")
+    skill_memory: list[NonNegativeInt] = Field(
+        [], description="control steps back at which SAT also reads the skill the robot itself executed: the z of "
+        "its own latest clip that had ended by then (its camera through the skill encoder; zeros before one has): "
+        "what it has done tells where in the prompt it is; obs 'image+proprio' only; []: none (the paper's)")
     holdout_fraction: float = Field(0.1, ge=0, lt=1)
     checkpoint_every: int = Field(200, ge=1)
 
@@ -358,6 +363,12 @@ class Profile(Section):
         if self.sat.image_encoder == "skill" and self.sat.image_feature != self.skill.width:
             raise ValueError(f"sat.image_encoder 'skill' reads skill-embed's frame CNN, whose features are skill.width "
                              f"({self.skill.width}) wide: sat.image_feature is {self.sat.image_feature}")
+        if self.sat.skill_memory and self.sat.obs != "image+proprio":
+            raise ValueError("sat.skill_memory reads the robot's own clips from its camera: it needs sat.obs "
+                             f"'image+proprio' (got '{self.sat.obs}')")
+        if self.sat.skill_memory and self.skill.clip_frames != "first_last":
+            raise ValueError("sat.skill_memory embeds the robot's clips from the frames a rollout renders, the first "
+                             "and the last: it needs skill.clip_frames 'first_last'")
         both = {tuple(o) for o in self.collect.validation_orders} & {tuple(o) for o in self.collect.held_out_orders}
         if both:
             raise ValueError(f"collect.validation_orders and collect.held_out_orders share {sorted(both)}: "

@@ -10,7 +10,8 @@ fancy-indexing gather per key: no Python loop per sample.
   current action sits at index To-1). Steps before the episode start repeat its first frame,
   steps after its end repeat its last action (the robot holds still), never crossing episodes.
 - `SkillAlignmentSamples`: for each time t, the observation at t, the skill tokens drawn from the
-  episode's z list, and the target z_t.
+  episode's z list, and the target z_t; with SAT's memories, the joints and the executed skills of
+  earlier steps.
 """
 
 from __future__ import annotations
@@ -21,8 +22,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from xskill.config import SatParams
 from xskill.models.obs_encoder import IMAGE_KEY
-from xskill.models.sat import memory_key, sample_skill_tokens
+from xskill.models.sat import EXECUTED_SKILLS_KEY, memory_key, sample_skill_tokens
 
 Episode = Mapping[str, Any]
 
@@ -112,17 +114,29 @@ class PolicyWindows(EpisodeArrays):
 
 
 class SkillAlignmentSamples(EpisodeArrays):
-    def __init__(self, episodes: Sequence[Episode], history: int = 0, memory: Sequence[int] = ()):
+    def __init__(self, episodes: Sequence[Episode], history: int = 0, memory: Sequence[int] = (),
+                 skill_memory: Sequence[int] = (), clip_steps: int = 0):
         """history: with > 0, each sample's observations are (2, ...) per key: the step this many
         steps back and the sample's own. memory: steps back of the low-dim observations SAT also
         reads, (M, ...) per low-dim key under `memory_key(key)`. A step before the episode's start
-        reads its first."""
+        reads its first. skill_memory: steps back m of the robot's own executed skill, (S, D) under
+        EXECUTED_SKILLS_KEY: the z of the clip (clip_steps control steps long) that ended just
+        before t - m, zeros while the episode is too young to have one."""
         super().__init__(episodes)
         self.episode_of = np.repeat(np.arange(len(episodes)), self.lengths)
         self.z_lists = [np.asarray(ep["z"], dtype=np.float32) for ep in episodes]
         self.history = history
         self.memory = tuple(memory)
+        if skill_memory and clip_steps < 1:
+            raise ValueError("skill_memory needs the control steps a skill clip spans (clip_steps)")
+        self.skill_memory = tuple(skill_memory)
+        self.clip_steps = clip_steps
         self.first_step = np.repeat(np.concatenate([[0], np.cumsum(self.lengths)[:-1]]), self.lengths)
+
+    @classmethod
+    def for_sat(cls, episodes: Sequence[Episode], params: SatParams, clip_steps: int = 0) -> SkillAlignmentSamples:
+        """The samples a SAT of these settings reads (its history, memory and skill memory)."""
+        return cls(episodes, params.history, params.memory, params.skill_memory, clip_steps)
 
     def steps_back(self, indices: np.ndarray, steps: int) -> np.ndarray:
         return np.maximum(indices - steps, self.first_step[indices])
@@ -137,6 +151,11 @@ class SkillAlignmentSamples(EpisodeArrays):
             remembered = [self.steps_back(indices, m) for m in self.memory]
             obs |= {memory_key(k): np.stack([v[r] for r in remembered], axis=1)
                     for k, v in self.obs.items() if k != IMAGE_KEY}
+        if self.skill_memory:
+            # the clip starting clip_steps before t - m ended at the step before it
+            starts = np.stack([indices - m - self.clip_steps for m in self.skill_memory], axis=1)
+            exists = starts >= self.first_step[indices][:, None]
+            obs[EXECUTED_SKILLS_KEY] = self.z[np.where(exists, starts, 0)] * exists[..., None]
         return obs
 
     def draw_skill_tokens(self, n: int, rng: np.random.Generator, lists: Sequence[np.ndarray] | None = None) -> np.ndarray:

@@ -22,11 +22,13 @@ import numpy as np
 import torch
 
 from xskill.config import Profile
+from xskill.data.augment import center_crop_normalise
 from xskill.data.frames import center_crop, fit_frames
 from xskill.eval.metrics import in_order_completed, summarise_rollouts
 from xskill.models.diffusion_policy import SkillConditionedDiffusionPolicy
 from xskill.models.normalizer import MinMaxNormalizer
-from xskill.models.sat import SkillAlignmentTransformer, memory_key, sample_skill_tokens
+from xskill.models.obs_encoder import IMAGE_KEY
+from xskill.models.sat import EXECUTED_SKILLS_KEY, SkillAlignmentTransformer, memory_key, sample_skill_tokens
 from xskill.sim.kitchen import KitchenEnv, task_distance
 
 
@@ -38,14 +40,19 @@ class SatSkill:
 
     def __init__(self, sat: SkillAlignmentTransformer, prompt_z: np.ndarray, steps_between_calls: int = 1):
         """steps_between_calls: control steps from one call to the next (a replanning's), so that a
-        SAT with history or memory reads the call nearest so many steps back."""
+        SAT with history or memory reads the call nearest so many steps back, and one with skill
+        memory embeds its own clip from the frames of the call nearest a clip's span back and this one."""
         self.sat = sat.eval()
         self.prompt_z = prompt_z
         self.demo: torch.Tensor | None = None
         self.calls_back = max(round(sat.params.history / steps_between_calls), 1)
         self.memory_calls = [max(round(m / steps_between_calls), 1) for m in sat.params.memory]
-        self.kept = 1 + max([self.calls_back if sat.params.history else 0, *self.memory_calls])  # calls it reads back to
+        self.skill_calls = [round(m / steps_between_calls) for m in sat.params.skill_memory]
+        self.clip_calls = max(round(sat.clip_steps / steps_between_calls), 1) if self.skill_calls else 0
+        # calls it reads back to
+        self.kept = 1 + max([self.calls_back if sat.params.history else 0, *self.memory_calls, self.clip_calls])
         self.seen: list[dict[str, torch.Tensor]] = []
+        self.executed: list[torch.Tensor | None] = []  # per call, the z of the robot's clip ending there
 
     @torch.no_grad()
     def start(self, rng: np.random.Generator) -> None:
@@ -54,12 +61,16 @@ class SatSkill:
         tokens = torch.from_numpy(sample_skill_tokens(self.prompt_z, self.sat.params.tokens, rng)).float()[None]
         self.demo = self.sat.encode_demos(tokens)
         self.seen = []
+        self.executed = []
 
     def observation(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """What SAT reads at this call, obs (1, ...) per key: obs itself; with sat.history the
         observation of `calls_back` calls ago stacked before it; with sat.memory the low-dim keys
-        of the calls so many back. Before the first call, the first call's observation."""
+        of the calls so many back; with sat.skill_memory the z of its own clips that ended so many
+        calls back (zeros before one had). Before the first call, the first call's observation."""
         self.seen = [*self.seen, obs][-self.kept:]
+        if self.skill_calls:
+            self.executed = [*self.executed, self._executed_clip()][-(1 + max(self.skill_calls)):]
 
         def back(calls: int) -> dict[str, torch.Tensor]:
             return self.seen[max(len(self.seen) - 1 - calls, 0)]
@@ -70,7 +81,19 @@ class SatSkill:
         if self.memory_calls:
             view |= {memory_key(k): torch.stack([back(c)[k] for c in self.memory_calls], dim=1)
                      for k in self.sat.lowdim_keys}
+        if self.skill_calls:
+            none = torch.zeros(1, self.sat.z_dim)
+            remembered = [self.executed[-1 - c] if c < len(self.executed) else None for c in self.skill_calls]
+            view[EXECUTED_SKILLS_KEY] = torch.stack([none if z is None else z for z in remembered], dim=1)
         return view
+
+    def _executed_clip(self) -> torch.Tensor | None:
+        """The z of the clip from the frame clip_calls calls back to this call's (1, D); None while
+        the rollout is younger than a clip."""
+        if len(self.seen) <= self.clip_calls:
+            return None
+        frames = torch.stack([self.seen[-1 - self.clip_calls][IMAGE_KEY], self.seen[-1][IMAGE_KEY]], dim=1)
+        return self.sat.embed_executed(center_crop_normalise(frames, frames.shape[2]))
 
     @torch.no_grad()
     def __call__(self, obs: dict[str, torch.Tensor], completed: Sequence[str]) -> torch.Tensor:

@@ -18,6 +18,10 @@ With `memory` the state also carries the low-dim observations of some steps back
 the current ones and projected with them: from the camera two sub-tasks' completion cannot be seen
 (the light switch, the bottom burner), only where the arm has been.
 
+With `skill_memory` it also reads what the robot itself did: the z of its own clips that ended
+some steps back, which a rollout embeds from its own camera frames through a frozen copy of the
+skill encoder that SAT carries (`load_clip_encoder`), as skill-embed embedded the training clips.
+
 With `image_encoder` 'skill' the camera goes through the skill encoder's frame CNN with the weights
 skill-embed trained (`load_frame_encoder`), frozen: features learnt on both embodiments' frames,
 and no image network to train.
@@ -33,10 +37,12 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from xskill.config import SatParams
+from xskill.config import SatParams, SkillParams
 from xskill.models.obs_encoder import make_obs_encoder
+from xskill.models.skill_encoder import SkillEncoder
 
 POSITION_INIT_STD = 0.02
+EXECUTED_SKILLS_KEY = "z@executed"  # (B, S, D): the robot's own skills at sat.skill_memory's steps back
 
 
 def memory_key(key: str) -> str:
@@ -104,7 +110,11 @@ class SkillAlignmentTransformer(nn.Module):
         z_dim: int,
         params: SatParams,
         feature_dim: int = 64,
+        clip_encoder: Mapping[str, Any] | None = None,
     ):
+        """clip_encoder, needed with params.skill_memory: {"params": the skill encoder's SkillParams
+        as plain data, "image_size": its input side, "clip_steps": control steps one of its clips
+        spans}."""
         super().__init__()
         if z_dim % params.heads:
             raise ValueError(f"skill size {z_dim} must be divisible by sat.heads = {params.heads}")
@@ -122,6 +132,14 @@ class SkillAlignmentTransformer(nn.Module):
         self.steps = 2 if params.history else 1  # observations a state reads: with history, one back and now
         self.lowdim_keys = self.obs_encoder.lowdim_keys
         remembered = len(params.memory) * sum(self.obs_shapes[k][0] for k in self.lowdim_keys)
+        remembered += len(params.skill_memory) * z_dim
+        self.clip_config = dict(clip_encoder) if clip_encoder is not None else None
+        if params.skill_memory:
+            if clip_encoder is None:
+                raise ValueError("sat.skill_memory needs the skill encoder's settings (clip_encoder)")
+            self.clip_encoder = SkillEncoder(SkillParams(**clip_encoder["params"]), clip_encoder["image_size"])
+            self.clip_encoder.requires_grad_(False)
+            self.register_buffer("executed_z_mean", torch.zeros(z_dim))  # the robot's z centring, as skill-embed's
         self.state_projection = nn.Linear(self.obs_encoder.out_dim * self.steps + remembered, width)
         self.skill_projection = nn.Linear(z_dim, width)
         layer = nn.TransformerEncoderLayer(
@@ -146,13 +164,34 @@ class SkillAlignmentTransformer(nn.Module):
             "z_dim": self.z_dim,
             "feature_dim": self.feature_dim,
             "params": self.params.model_dump(mode="json"),
+            **({"clip_encoder": self.clip_config} if self.clip_config is not None else {}),
         }
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any]) -> SkillAlignmentTransformer:
         shapes = {k: tuple(v) for k, v in config["obs_shapes"].items()}
         params = SatParams(**config["params"])
-        return cls(config["obs_kind"], shapes, config["z_dim"], params, config["feature_dim"])
+        return cls(config["obs_kind"], shapes, config["z_dim"], params, config["feature_dim"],
+                   config.get("clip_encoder"))
+
+    @property
+    def clip_steps(self) -> int:
+        """Control steps one of the skill encoder's clips spans (sat.skill_memory; 0 without one)."""
+        return int(self.clip_config["clip_steps"]) if self.clip_config is not None else 0
+
+    def load_clip_encoder(self, state: Mapping[str, torch.Tensor], z_mean: torch.Tensor) -> None:
+        """A trained skill encoder's weights (`SkillModel.encoder`) and the robot's z mean it centres
+        by (zeros for an uncentred model), for sat.skill_memory; they stay frozen."""
+        self.clip_encoder.load_state_dict(state)
+        self.executed_z_mean.copy_(z_mean)
+
+    @torch.no_grad()
+    def embed_executed(self, clips: torch.Tensor) -> torch.Tensor:
+        """(B, 2, 3, S, S) normalised first and last frames of the robot's own clips -> their z (B, D)."""
+        was_training = self.clip_encoder.training
+        z = self.clip_encoder.eval()(clips) - self.executed_z_mean
+        self.clip_encoder.train(was_training)
+        return z
 
     def load_frame_encoder(self, state: Mapping[str, torch.Tensor]) -> None:
         """The weights of a trained skill encoder's frame CNN (`SkillEncoder.frame_encoder`), for
@@ -176,7 +215,8 @@ class SkillAlignmentTransformer(nn.Module):
              demo_index: torch.Tensor | None = None) -> torch.Tensor:
         """obs: (B, ...) per key at the current step, with params.history (B, 2, ...): `history`
         steps back, then now; with params.memory also (B, M, dim) per low-dim key under
-        `memory_key(key)`, its M remembered steps; demos: `encode_demos` output (U, tokens, W);
+        `memory_key(key)`, its M remembered steps; with params.skill_memory (B, S, D) under
+        EXECUTED_SKILLS_KEY, the robot's own executed skills; demos: `encode_demos` output (U, tokens, W);
         demo_index (B,): the demo row each state reads (None: row b for state b) -> predicted z (B, D)."""
         steps = {k: obs[k] if self.steps > 1 else obs[k].unsqueeze(1) for k in self.obs_shapes}
         lowdim = self.lowdim_keys[0]
@@ -188,6 +228,8 @@ class SkillAlignmentTransformer(nn.Module):
             # normalised as the current step is, so the projection compares where the arm was with where it is
             features += [self.obs_encoder.normalizers[k].normalize(obs[memory_key(k)].float()).flatten(1)
                          for k in self.lowdim_keys]
+        if self.params.skill_memory:
+            features.append(obs[EXECUTED_SKILLS_KEY].float().flatten(1))
         state = self.state_projection(torch.cat(features, dim=1))
         batch = state.shape[0]
         if demo_index is None:

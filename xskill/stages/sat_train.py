@@ -18,11 +18,18 @@ import torch
 from xskill.engine.executor import progress_bar, training_progress
 from xskill.engine.pipeline import StageContext, StageFailed
 from xskill.io.tables import EpisodeRecord
-from xskill.stages.inputs import human_prompt_z, human_skill_lists, robot_episodes, write_trained_on
+from xskill.stages.inputs import (
+    augmented_stores,
+    episodes_by_embodiment,
+    human_prompt_z,
+    human_skill_lists,
+    robot_episodes,
+    write_trained_on,
+)
 from xskill.train.checkpoint import pick_device
 from xskill.train.distributed import train_data_parallel
 from xskill.train.sat import save_sat, train_sat
-from xskill.train.skill_discovery import SkillModel, load_skill_model
+from xskill.train.skill_discovery import EMBODIMENT_NAMES, SkillModel, load_skill_model
 
 
 def run(ctx: StageContext) -> dict:
@@ -48,7 +55,8 @@ def run(ctx: StageContext) -> dict:
 def sat_inputs(ctx: StageContext, skill_model: SkillModel) -> tuple[list[EpisodeRecord], dict]:
     """What SAT trains on besides the robot episodes: the human training videos whose lists it
     retells (none without `sat.imagined_share`), and train_sat's keyword arguments: the skill
-    prototypes, those lists, and with image_encoder 'skill' the skill encoder's trained frame CNN."""
+    prototypes, those lists, with image_encoder 'skill' the skill encoder's trained frame CNN, and
+    with skill_memory the skill encoder itself."""
     params = ctx.profile.sat
     records, human_lists = [], {}
     if params.imagined_share > 0:
@@ -57,7 +65,25 @@ def sat_inputs(ctx: StageContext, skill_model: SkillModel) -> tuple[list[Episode
             raise StageFailed(f"{ctx.name}: sat.imagined_share needs at least two human training videos")
     frame_encoder = skill_model.encoder.frame_encoder.state_dict() if params.image_encoder == "skill" else None
     return records, {"prototypes": skill_model.prototypes.weight.detach().numpy(), "human_lists": human_lists,
-                     "frame_encoder": frame_encoder}
+                     "frame_encoder": frame_encoder, "clip_encoder": clip_encoder(ctx, skill_model)}
+
+
+def clip_encoder(ctx: StageContext, skill_model: SkillModel) -> dict | None:
+    """The skill encoder a SAT with `sat.skill_memory` carries to embed a rollout's own clips, as
+    train_sat takes it; None without skill memory. A clip spans skill.clip_len training frames,
+    on the control clock as many times the robot frames' stride."""
+    if not ctx.profile.sat.skill_memory:
+        return None
+    record = next(r for r in episodes_by_embodiment(ctx)["robot"] if r.split == "train")
+    source_index = augmented_stores(ctx)["robot"].get_episode(record.index, ["source_index"])["source_index"]
+    stride = float(np.median(np.diff(source_index))) if len(source_index) > 1 else 1.0
+    config = {"params": ctx.profile.skill.model_dump(mode="json"), "image_size": ctx.profile.augment.crop,
+              "clip_steps": max(round(ctx.profile.skill.clip_len * stride), 1)}
+    # the centring skill-embed's robot z were taken relative to (SkillModel.embed)
+    z_mean = skill_model.z_mean[EMBODIMENT_NAMES.index("robot")].clone()
+    if not skill_model.centred:
+        z_mean.zero_()
+    return {"config": config, "state": skill_model.encoder.state_dict(), "z_mean": z_mean}
 
 
 def human_lists_at_speeds(ctx: StageContext, skill_model: SkillModel,

@@ -10,7 +10,8 @@ at one of them, as a faster prompt would show them; with `imagined_candidates` >
 tells it again from other human videos. With `list_speeds` and `list_dropout` each epoch's lists
 are replayed at random speeds and thinned, as a prompt played faster (or shown by a slower
 demonstrator) gives them. With `memory` each state also carries the joints of some steps back,
-which a rollout keeps from its own past replannings. Whole episodes are held out, because frames of one episode are
+which a rollout keeps from its own past replannings; with `skill_memory` the z of the robot's own
+clips that ended some steps back. Whole episodes are held out, because frames of one episode are
 near-duplicates: a frame-level split would measure memorisation. Checkpoint and resume work as
 in the policy loop.
 """
@@ -20,6 +21,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -62,19 +64,27 @@ def train_sat(
     prototypes: np.ndarray | None = None,
     human_lists: Mapping[float, Sequence[np.ndarray]] | None = None,
     frame_encoder: Mapping[str, torch.Tensor] | None = None,
+    clip_encoder: Mapping[str, Any] | None = None,
 ) -> tuple[SkillAlignmentTransformer, CurveLog, dict[str, float]]:
     """episodes: {"obs", "z"} per robot episode (actions unused), in index order. prototypes
     (K, D), optional: adds the held-out share of predictions whose nearest prototype is the
     target's. human_lists: at each of params.imagined_speeds, the human training videos' z lists in
     index order as that speed shows them, which imagined lists are retold from (needed when
     params.imagined_share > 0). frame_encoder: the trained skill encoder's frame CNN weights, which
-    image_encoder 'skill' reads the camera through (frozen)."""
+    image_encoder 'skill' reads the camera through (frozen). clip_encoder, needed with
+    params.skill_memory: the trained skill encoder SAT carries to embed a rollout's own clips,
+    {"config": SkillAlignmentTransformer's clip_encoder settings, "state": its weights, "z_mean":
+    the robot's centring}."""
     device = torch.device(device)
     checkpoint_path = Path(workdir) / CHECKPOINT_NAME
     torch.manual_seed(seed)  # weight initialisation
 
     train_ids, held_ids = split_episodes(len(episodes), params.holdout_fraction, seed)
-    train_set = SkillAlignmentSamples([episodes[i] for i in train_ids], params.history, params.memory)
+    if params.skill_memory and clip_encoder is None:
+        raise ValueError("sat.skill_memory needs the trained skill encoder (clip_encoder)")
+    clip_config = clip_encoder["config"] if params.skill_memory else None
+    clip_steps = clip_config["clip_steps"] if clip_config else 0
+    train_set = SkillAlignmentSamples.for_sat([episodes[i] for i in train_ids], params, clip_steps)
     retold = None  # per imagined speed, the training demos' retold lists
     if params.imagined_share > 0:
         human_lists = human_lists or {}
@@ -86,7 +96,10 @@ def train_sat(
             retold_all = imagined_lists([ep["z"] for ep in episodes], human_lists[speed], params.imagined_segments,
                                         speed, params.imagined_candidates)
             retold.append([retold_all[i] for i in train_ids])
-    sat = SkillAlignmentTransformer(params.obs, train_set.obs_shapes, train_set.z_dim, params, params.image_feature)
+    sat = SkillAlignmentTransformer(params.obs, train_set.obs_shapes, train_set.z_dim, params, params.image_feature,
+                                    clip_config)
+    if clip_config:
+        sat.load_clip_encoder(clip_encoder["state"], torch.as_tensor(clip_encoder["z_mean"]))
     sat.obs_encoder.fit_normalizers(train_set.obs, params.obs_range_floor)
     if sat.frozen_frames:
         if frame_encoder is None:
@@ -150,7 +163,7 @@ def train_sat(
     sat.eval()
     metrics = {"train_episodes": float(len(train_ids)), "heldout_episodes": float(len(held_ids))}
     if len(held_ids):
-        held_set = SkillAlignmentSamples([episodes[i] for i in held_ids], params.history, params.memory)
+        held_set = SkillAlignmentSamples.for_sat([episodes[i] for i in held_ids], params, clip_steps)
         metrics |= evaluate_sat(sat, held_set, train_set.z.mean(axis=0), seed, prototypes)
     return sat, curve, metrics
 

@@ -5,9 +5,11 @@
 extends: kitchen
 sat:
   obs: state
-  # kitchen's memory of past joints was measured on the camera, where two sub-tasks cannot be seen
-  # done; the object state shows every one, and the state recipe stays as its reports measured it.
+  # kitchen's memories of past joints and executed skills were measured on the camera, where two
+  # sub-tasks cannot be seen done; the object state shows every one, and the state recipe stays as
+  # its reports measured it.
   memory: []
+  skill_memory: []
 policy:
   obs: state
   # Policy lab, six validation orders, two draws, given the true sub-task: 0.886 / 0.873 at 150

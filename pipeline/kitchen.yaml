@@ -125,6 +125,13 @@ sat:
   # draws of SAT's training: 50.8 / 54.0 / 50.2 against 45.7 / 50.7 / 47.4 without (every draw up,
   # cross x1 +5.6, cross x1.5 +4.6, same +0.8; docs/lab/sat-lab.md).
   memory: [16, 32, 64, 128, 256]
+  # What the robot itself did: the z of its own latest clip that had ended 0, 32, 64, 128 and 256
+  # steps back (its camera through the skill encoder SAT carries). On the camera run at 70d0726,
+  # nine validation orders, same / cross x1 / cross x1.5, two paired draws of SAT's training:
+  # 72.8 / 66.1 / 62.2 and 76.4 / 60.0 / 58.9 against 66.1 / 57.8 / 56.4 and 63.9 / 51.7 / 51.4
+  # with the joints' memory alone; the robot prompt through SAT now above the joints' tracker
+  # (70.3; docs/lab/sat-lab.md).
+  skill_memory: [0, 32, 64, 128, 256]
   # The camera as the policy reads it (the augment stage's 64 px frames, centre-cropped) and the
   # joints, through an image network of its own (not shared with the policy): the skill encoder's
   # three-layer CNN, trained from scratch, each training image shifted by up to 4 px. The same CNN

@@ -42,7 +42,11 @@ def closed_loop_inputs(profile, env) -> dict[str, np.ndarray]:
 def models(profile, inputs: dict[str, np.ndarray]):
     shapes = {k: v.shape[1:] for k, v in inputs.items()}
     policy = SkillConditionedDiffusionPolicy(shapes, 9, 8, profile.policy)
-    sat = SkillAlignmentTransformer(profile.sat.obs, shapes, 8, profile.sat.model_copy(update={"layers": 1}))
+    # with sat.skill_memory SAT also carries the skill encoder, which embeds the same camera frames
+    clip_encoder = {"params": profile.skill.model_dump(mode="json"), "image_size": profile.augment.crop,
+                    "clip_steps": profile.skill.clip_len} if profile.sat.skill_memory else None
+    sat = SkillAlignmentTransformer(profile.sat.obs, shapes, profile.skill.width,
+                                    profile.sat.model_copy(update={"layers": 1}), clip_encoder=clip_encoder)
     return policy, sat
 
 

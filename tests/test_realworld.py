@@ -34,7 +34,7 @@ def test_rig_logs_and_unlabelled_clips_run_through_policy_train(tmp_path):
     result = runner.invoke(app, ["run", "--profile", "realworld", "--runs-dir", str(tmp_path / "runs"), "--run", "rig",
                                  "--until", "policy-train", "--set", f"ingest.teleop=[{logs}]",
                                  "--set", f"ingest.videos=[{clips}]", *sets,
-                                 # SAT remembering what the robot did: it carries the skill encoder
+                                 # the profile's memory of executed skills, at the small clips' scale
                                  "--set", "sat.skill_memory=[0,4]"], catch_exceptions=False)
     assert result.exit_code == 0, result.output
     run = tmp_path / "runs" / "rig"

@@ -52,7 +52,7 @@ class SatSkill:
         # calls it reads back to
         self.kept = 1 + max([self.calls_back if sat.params.history else 0, *self.memory_calls, self.clip_calls])
         self.seen: list[dict[str, torch.Tensor]] = []
-        self.executed: list[torch.Tensor | None] = []  # per call, the z of the robot's clip ending there
+        self.executed: list[torch.Tensor] = []  # per call, the z of the robot's clip ending there (zeros: none yet)
 
     @torch.no_grad()
     def start(self, rng: np.random.Generator) -> None:
@@ -82,16 +82,16 @@ class SatSkill:
             view |= {memory_key(k): torch.stack([back(c)[k] for c in self.memory_calls], dim=1)
                      for k in self.sat.lowdim_keys}
         if self.skill_calls:
-            none = torch.zeros(1, self.sat.z_dim)
-            remembered = [self.executed[-1 - c] if c < len(self.executed) else None for c in self.skill_calls]
-            view[EXECUTED_SKILLS_KEY] = torch.stack([none if z is None else z for z in remembered], dim=1)
+            remembered = [self.executed[-1 - c] if c < len(self.executed) else torch.zeros(1, self.sat.z_dim)
+                          for c in self.skill_calls]
+            view[EXECUTED_SKILLS_KEY] = torch.stack(remembered, dim=1)
         return view
 
     def _executed_clip(self) -> torch.Tensor | None:
-        """The z of the clip from the frame clip_calls calls back to this call's (1, D); None while
-        the rollout is younger than a clip."""
+        """The z of the clip from the frame clip_calls calls back to this call's (1, D); zeros while
+        the rollout is younger than a clip, as training reads it."""
         if len(self.seen) <= self.clip_calls:
-            return None
+            return torch.zeros(1, self.sat.z_dim)
         frames = torch.stack([self.seen[-1 - self.clip_calls][IMAGE_KEY], self.seen[-1][IMAGE_KEY]], dim=1)
         return self.sat.embed_executed(center_crop_normalise(frames, frames.shape[2]))
 
